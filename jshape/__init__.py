@@ -26,7 +26,7 @@ from .vibration import (  # noqa: E402
     sensitivity_surface,
     transform,
 )
-from .insensitivity import band_edges, efficiency, insensitivity  # noqa: E402
+from .insensitivity import band_edges, bands, efficiency, insensitivities, insensitivity  # noqa: E402
 from . import shapers  # noqa: E402
 
 __all__ = [
@@ -39,7 +39,9 @@ __all__ = [
     "sensitivity_curve",
     "sensitivity_surface",
     "insensitivity",
+    "insensitivities",
     "band_edges",
+    "bands",
     "efficiency",
     "shapers",
     "commands",

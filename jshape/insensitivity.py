@@ -74,22 +74,19 @@ def _edges(x, omega, zeta, vtol, window, n_grid, hump_tol):
     ok = vg <= thresh
     ok_model = jax.lax.stop_gradient(V(jnp.asarray(1.0))) <= thresh
 
-    # right edge: first grid point r >= 1 that is not ok
+    # right edge: first grid point r >= 1 that is not ok; left edge: last grid point r < 1 that is not ok
     bad_r = (~ok) & (r >= 1.0)
     j = jnp.argmax(bad_r)
-    has_r = jnp.any(bad_r)
     prev = r[jnp.maximum(j - 1, 0)]
-    a_r = jnp.where(prev >= 1.0, prev, 1.0)
-    hi = jnp.where(has_r, _refine(V, vtol, a_r, r[j]), window[1])
-
-    # left edge: last grid point r < 1 that is not ok
     bad_l = (~ok) & (r < 1.0)
     k = n_grid - 1 - jnp.argmax(bad_l[::-1])
-    has_l = jnp.any(bad_l)
     nxt = r[jnp.minimum(k + 1, n_grid - 1)]
-    a_l = jnp.where(nxt <= 1.0, nxt, 1.0)
-    lo = jnp.where(has_l, _refine(V, vtol, a_l, r[k]), window[0])
-
+    inside = jnp.stack([jnp.where(nxt <= 1.0, nxt, 1.0), jnp.where(prev >= 1.0, prev, 1.0)])
+    outside = jnp.stack([r[k], r[j]])
+    # one vmapped refinement for both edges (one copy of the kernel to compile)
+    roots = jax.vmap(lambda i, o: _refine(V, vtol, i, o))(inside, outside)
+    lo = jnp.where(jnp.any(bad_l), roots[0], window[0])
+    hi = jnp.where(jnp.any(bad_r), roots[1], window[1])
     lo = jnp.where(ok_model, lo, 1.0)
     hi = jnp.where(ok_model, hi, 1.0)
     return lo, hi
@@ -125,6 +122,13 @@ def _insensitivity(x, omega, zeta, vtol, kind, window, n_grid, hump_tol, max_cro
     return 2.0 * jnp.minimum(1.0 - lo, hi - 1.0)
 
 
+@functools.partial(jax.jit, static_argnames=("window", "n_grid", "hump_tol", "max_crossings"))
+def _all_kinds(x, omega, zeta, vtol, window, n_grid, hump_tol, max_crossings):
+    lo, hi = _edges(x, omega, zeta, vtol, window, n_grid, hump_tol)
+    total = _total(x, omega, zeta, vtol, window, n_grid, hump_tol, max_crossings)
+    return {"contiguous": hi - lo, "symmetric": 2.0 * jnp.minimum(1.0 - lo, hi - 1.0), "total": total}
+
+
 def _check(omega, zeta, vtol, window, n_grid, hump_tol):
     _v.check_positive("omega", omega)
     _v.check_zeta(zeta)
@@ -155,6 +159,15 @@ def insensitivity(x, omega, zeta=0.0, vtol=0.05, kind="contiguous", *, window=(0
                           kind, window, n_grid, hump_tol, max_crossings)
 
 
+def insensitivities(x, omega, zeta=0.0, vtol=0.05, *, window=(0.0, 2.0), n_grid=8001, hump_tol=1e-6,
+                    max_crossings=64):
+    """All three kinds at once (one compilation): dict kind -> value.  Arguments as :func:`insensitivity`."""
+    window, n_grid, hump_tol = _check(omega, zeta, vtol, window, n_grid, hump_tol)
+    max_crossings = _v.check_count("max_crossings", max_crossings)
+    return _all_kinds(x, jnp.asarray(omega, float), jnp.asarray(zeta, float), jnp.asarray(vtol, float),
+                      window, n_grid, hump_tol, max_crossings)
+
+
 @functools.partial(jax.jit, static_argnames=("window", "n_grid", "hump_tol"))
 def _band_edges(x, omega, zeta, vtol, window, n_grid, hump_tol):
     return jnp.stack(_edges(x, omega, zeta, vtol, window, n_grid, hump_tol))
@@ -180,3 +193,33 @@ def efficiency(x, omega, zeta=0.0, vtol=0.05, kind="contiguous", **kwargs):
     ins = insensitivity(x, omega, zeta, vtol, kind, **kwargs)
     periods = x.duration * jnp.asarray(omega, float) * jnp.sqrt(1.0 - jnp.asarray(zeta, float) ** 2) / (2 * jnp.pi)
     return ins / periods
+
+
+def bands(x, omega, zeta=0.0, vtol=0.05, *, window=(0.0, 2.0), n_grid=8001, hump_tol=1e-6):
+    """Every sub-band [r_lo, r_hi] of ``window`` where V <= vtol, as a NumPy array of shape (k, 2).
+
+    Eager helper for reports and plots (not jit-able: the number of bands is
+    data-dependent).  Edges are refined exactly as in :func:`insensitivity`.
+    """
+    import numpy as np
+
+    window, n_grid, hump_tol = _check(omega, zeta, vtol, window, n_grid, hump_tol)
+    omega, zeta, vtol = (jnp.asarray(a, float) for a in (omega, zeta, vtol))
+    V = jax.jit(jax.vmap(_vfun(x, omega, zeta)))
+    r = _grid(window, n_grid)
+    ok = np.asarray(V(r)) <= float(vtol) * (1.0 + hump_tol)
+    rn = np.asarray(r)
+    change = np.flatnonzero(ok[:-1] != ok[1:])
+    refine = jax.jit(lambda i, o: _refine(_vfun(x, omega, zeta), vtol, i, o))
+    out, start = [], (window[0] if ok[0] else None)
+    for i in change:
+        inside, outside = (rn[i], rn[i + 1]) if ok[i] else (rn[i + 1], rn[i])
+        root = float(refine(inside, outside))
+        if ok[i]:
+            out.append((start, root))
+            start = None
+        else:
+            start = root
+    if start is not None:
+        out.append((start, window[1]))
+    return np.asarray(out, dtype=float).reshape(-1, 2)
