@@ -141,3 +141,17 @@ def test_bad_input():
         S.zv_derivative(1.0, 0.0, -1)
     with pytest.raises(ValueError, match="vtol"):
         S.ei2h(1.0, 0.1, 0.1)  # the damped fit exists only for 5 %
+
+
+def test_every_catalog_entry_against_numpy(rng):
+    """Residual vibration of every catalog shaper at random (omega, zeta) and random actual frequencies, against
+    the NumPy eq. 2.6 of conftest (independent of jshape's complex transform)."""
+    for name, (fn, kw) in S.CATALOG.items():
+        for _ in range(3):
+            w = rng.uniform(0.5, 40.0)
+            z = rng.uniform(0.0, 0.3)
+            kwargs = {"n": 4} if name == "mis_zv" else {"n": 2, "m": 3} if name == "mis_zvd" else {}
+            sh = fn(w, z, **kwargs)
+            for wx in rng.uniform(0.3, 2.0, 4) * w:
+                got = float(jshape.residual_vibration(sh, wx, z))
+                assert got == pytest.approx(numpy_vibration(sh.amplitudes, sh.times, wx, z), rel=1e-11, abs=1e-13), name
