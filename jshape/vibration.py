@@ -63,21 +63,17 @@ def residual_vibration(x, omega, zeta=0.0):
     return _vibration_at_pole(x, pole(omega, zeta))
 
 
-def _poles_grid(omegas, zetas):
-    w = jnp.asarray(omegas, dtype=float)
-    z = jnp.asarray(zetas, dtype=float)
-    return pole(w[None, :], z[:, None])
-
-
 @functools.partial(jax.jit, static_argnames=("chunk_size", "n_devices"))
-def _evaluate(x, lam_flat, chunk_size, n_devices):
-    """V at a flat array of poles, in chunks of ``chunk_size`` (memory bound)."""
-    n = lam_flat.shape[0]
+def _evaluate(x, w_flat, z_flat, chunk_size, n_devices):
+    """V at flat arrays of (omega, zeta) pairs, in chunks of ``chunk_size`` poles (memory bound)."""
+    n = w_flat.shape[0]
     per = chunk_size * n_devices
     n_chunks = max(1, -(-n // per))
     pad = n_chunks * per - n
-    lam = jnp.concatenate([lam_flat, jnp.full((pad,), lam_flat[0])]) if pad else lam_flat
-    lam = lam.reshape(n_chunks, per)
+    if pad:
+        w_flat = jnp.concatenate([w_flat, jnp.full((pad,), w_flat[0])])
+        z_flat = jnp.concatenate([z_flat, jnp.full((pad,), z_flat[0])])
+    lam = pole(w_flat, z_flat).reshape(n_chunks, per)
     if n_devices > 1:
         mesh = jax.sharding.Mesh(np.array(jax.devices()[:n_devices]), ("d",))
         lam = jax.lax.with_sharding_constraint(
@@ -86,6 +82,32 @@ def _evaluate(x, lam_flat, chunk_size, n_devices):
     f = jax.vmap(lambda l: _vibration_at_pole(x, l))
     out = jax.lax.map(f, lam)
     return out.reshape(-1)[:n]
+
+
+@functools.partial(jax.jit, static_argnames=("n", "block", "zeta_batch"))
+def _evaluate_uniform(shaper, w0, dw, zetas, n, block, zeta_batch):
+    """V of an impulse shaper on the uniform grid omega_k = w0 + k dw, k < n, for each zeta.
+
+    For a fixed zeta the pole is omega * (zeta + i sqrt(1 - zeta^2)), so with
+    g_j = zeta (t_j - tau) + i sqrt(1 - zeta^2) t_j and k = a*block + b,
+    exp(lam_k t_j - zeta omega_k tau) = exp((w0 + a block dw) g_j) exp(b dw g_j):
+    2 sqrt(n) J exponentials instead of n J, joined by one matrix product over
+    the impulses.  Both factors have modulus <= 1 (dw > 0), so nothing overflows.
+    """
+    a_count = -(-n // block)
+    amps, times = shaper.amplitudes, shaper.times
+    tau = jnp.max(times)
+    a_w = w0 + jnp.arange(a_count) * (block * dw)
+    b_w = jnp.arange(block) * dw
+
+    def one(z):
+        g = jax.lax.complex(z * (times - tau), jnp.sqrt(1.0 - z**2) * times)
+        e1 = jnp.exp(a_w[:, None] * g) * amps
+        e2 = jnp.exp(b_w[:, None] * g)
+        p = e1 @ e2.T
+        return (jnp.abs(p) / jnp.abs(jnp.sum(amps))).reshape(-1)[:n]
+
+    return jax.lax.map(one, zetas, batch_size=zeta_batch)
 
 
 def _resolve_devices(shard):
@@ -100,6 +122,19 @@ def _resolve_devices(shard):
     return n
 
 
+def _uniform_grid(omegas):
+    """(w0, dw) when ``omegas`` is concrete, increasing and evenly spaced (to 1e-12 relative), else None."""
+    if _v.is_traced(omegas):
+        return None
+    w = np.asarray(omegas, dtype=float).ravel()
+    if w.size < 64:
+        return None
+    d = np.diff(w)
+    if d[0] <= 0 or np.max(np.abs(d - d[0])) > 1e-12 * max(abs(w[-1]), 1.0):
+        return None
+    return float(w[0]), float((w[-1] - w[0]) / (w.size - 1))
+
+
 def sensitivity_surface(x, omegas, zetas, *, chunk_size=65536, shard=False):
     """Residual vibration on a grid: array of shape ``[len(zetas), len(omegas)]``.
 
@@ -107,16 +142,29 @@ def sensitivity_surface(x, omegas, zetas, *, chunk_size=65536, shard=False):
     damping ratios of the plant (Fig. 2.6); ``x`` was designed for the model.
     The grid is evaluated in chunks of ``chunk_size`` poles (bounded memory)
     and, with ``shard=True`` (or a device count), split over devices with
-    :mod:`jax.sharding`.
+    :mod:`jax.sharding`.  For an impulse shaper on an evenly spaced omega grid
+    (unsharded), a factorised kernel needs only 2 sqrt(n) exponentials per
+    impulse and damping ratio instead of n (docs/decisions.md, D7).
     """
     _v.check_positive("omegas", omegas)
     _v.check_zeta(zetas, "zetas")
     chunk_size = _v.check_count("chunk_size", chunk_size)
     nd = _resolve_devices(shard)
-    lam = _poles_grid(jnp.atleast_1d(omegas), jnp.atleast_1d(zetas))
-    shape = lam.shape
-    chunk_size = min(chunk_size, -(-lam.size // nd))
-    return _evaluate(x, lam.reshape(-1), chunk_size, nd).reshape(shape)
+    w = jnp.atleast_1d(jnp.asarray(omegas, dtype=float))
+    z = jnp.atleast_1d(jnp.asarray(zetas, dtype=float))
+    if w.ndim != 1 or z.ndim != 1:
+        raise ValueError(f"omegas and zetas must be 1-D: got shapes {w.shape} and {z.shape}")
+    uniform = _uniform_grid(omegas) if (nd == 1 and isinstance(x, Shaper) and x.amplitudes.ndim == 1) else None
+    if uniform is not None:
+        n = w.shape[0]
+        block = max(8, int(math.sqrt(n)))
+        # one damping ratio (or a few, for short grids) per step keeps the factors in cache:
+        # measured 6.3 ms per 64 x 4096 ZVDDD surface with 1 per step, 11.7 ms with all 64 at once
+        zeta_batch = max(1, min(z.shape[0], chunk_size // n, 8192 // n))
+        return _evaluate_uniform(x, uniform[0], uniform[1], z, n, block, zeta_batch)
+    ww, zz = jnp.broadcast_arrays(w[None, :], z[:, None])
+    chunk_size = min(chunk_size, -(-ww.size // nd))
+    return _evaluate(x, ww.reshape(-1), zz.reshape(-1), chunk_size, nd).reshape(ww.shape)
 
 
 def sensitivity_curve(x, omegas, zeta=0.0, *, chunk_size=65536, shard=False):
