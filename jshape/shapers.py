@@ -193,11 +193,12 @@ def _fit_shaper(table, omega, zeta, amplitudes=None, basis_power=1):
     return Shaper(amps, times)
 
 
-def _check_fit_vtol(vtol, name):
+def _check_fit_vtol(vtol, name, closed_form_at_zero=True):
     if not _v.is_traced(vtol) and abs(float(vtol) - 0.05) > 1e-12:
+        hint = "use zeta=0 for the closed form at any vtol, or " if closed_form_at_zero else "use "
         raise ValueError(
-            f"vtol={float(vtol)!r} is invalid for the published damped {name} fit: allowed value is 0.05 "
-            f"(use zeta=0 for the closed form at any vtol, or jshape.design.solve('{name}', ...))"
+            f"vtol={float(vtol)!r} is invalid for the published {name} fit: allowed value is 0.05 "
+            f"({hint}jshape.design.solve('{name.replace('_', '-')}', ...) for other tolerances)"
         )
 
 
@@ -304,7 +305,7 @@ def negative_amplitudes(rule, n):
 def _negative(name, omega, zeta, vtol=None):
     omega, zeta = _checked(omega, zeta, vtol)
     if vtol is not None:
-        _check_fit_vtol(vtol, name)
+        _check_fit_vtol(vtol, name, closed_form_at_zero=False)
     row = TABLE_NEGATIVE[name]
     return _fit_shaper(row, omega, zeta, amplitudes=negative_amplitudes(row["rule"], len(row["t"])))
 
