@@ -202,6 +202,16 @@ def _check_fit_vtol(vtol, name, closed_form_at_zero=True):
         )
 
 
+def _exact_or_fit(exact, name, omega, zeta, vtol):
+    """The undamped closed form where zeta == 0, the published Table 2.1 fit elsewhere (5 % only)."""
+    if not _v.is_traced(zeta) and float(jnp.max(zeta)) == 0.0:
+        return exact
+    _check_fit_vtol(vtol, name)
+    fit = _fit_shaper(TABLE_2_1[name], omega, zeta)
+    use = (zeta == 0.0)[..., None]
+    return Shaper(jnp.where(use, exact.amplitudes, fit.amplitudes), jnp.where(use, exact.times, fit.times))
+
+
 def ei2h(omega, zeta=0.0, vtol=0.05):
     """Two-hump EI shaper (four impulses, duration 1.5 T_d).
 
@@ -220,12 +230,7 @@ def ei2h(omega, zeta=0.0, vtol=0.05):
         jnp.stack([a1, 0.5 - a1, 0.5 - a1, a1], axis=-1),
         jnp.stack([0 * T, 0.5 * T, T, 1.5 * T], axis=-1),
     )
-    if not _v.is_traced(zeta) and float(jnp.max(zeta)) == 0.0:
-        return exact
-    _check_fit_vtol(vtol, "ei2h")
-    fit = _fit_shaper(TABLE_2_1["ei2h"], omega, zeta)
-    use = (zeta == 0.0)[..., None]
-    return Shaper(jnp.where(use, exact.amplitudes, fit.amplitudes), jnp.where(use, exact.times, fit.times))
+    return _exact_or_fit(exact, "ei2h", omega, zeta, vtol)
 
 
 def ei3h(omega, zeta=0.0, vtol=0.05):
@@ -246,12 +251,7 @@ def ei3h(omega, zeta=0.0, vtol=0.05):
         jnp.stack([a1, a2, 1 - 2 * (a1 + a2), a2, a1], axis=-1),
         jnp.stack([0 * T, 0.5 * T, T, 1.5 * T, 2 * T], axis=-1),
     )
-    if not _v.is_traced(zeta) and float(jnp.max(zeta)) == 0.0:
-        return exact
-    _check_fit_vtol(vtol, "ei3h")
-    fit = _fit_shaper(TABLE_2_1["ei3h"], omega, zeta)
-    use = (zeta == 0.0)[..., None]
-    return Shaper(jnp.where(use, exact.amplitudes, fit.amplitudes), jnp.where(use, exact.times, fit.times))
+    return _exact_or_fit(exact, "ei3h", omega, zeta, vtol)
 
 
 # --------------------------------------------------------------------- negative shapers
