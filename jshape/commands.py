@@ -26,20 +26,23 @@ from . import validation as _v
 
 
 # ---------------------------------------------------------------- numerics
-_SERIES = 0.1
+_SERIES = 1e-4
 
 
 def phi1(z):
-    """(exp(z) - 1)/z, stable for complex z near 0 (relative error ~1e-16)."""
+    """(exp(z) - 1)/z for complex z, accurate to a few ulp everywhere.
+
+    Uses expm1(x + iy) = expm1(x) cos y - 2 sin^2(y/2) + i e^x sin y, which has
+    no cancellation, and the series 1 + z/2 + z^2/6 + z^3/24 for |z| < 1e-4
+    (truncation < 1e-18; it also gives the right derivative 1/2 at z = 0).
+    """
     z = jnp.asarray(z)
     small = jnp.abs(z) < _SERIES
     zs = jnp.where(small, jnp.ones_like(z), z)
-    direct = (jnp.exp(zs) - 1.0) / zs
-    # Horner form of sum_{k=0}^{12} z^k/(k+1)!; truncation < 0.1^13/14! ~ 1e-24
-    series = jnp.full_like(z, 1.0 / math.factorial(13))
-    for k in range(11, -1, -1):
-        series = 1.0 / math.factorial(k + 1) + z * series
-    return jnp.where(small, series, direct)
+    xs, ys = jnp.real(zs), jnp.imag(zs)
+    em1 = jax.lax.complex(jnp.expm1(xs) * jnp.cos(ys) - 2.0 * jnp.sin(0.5 * ys) ** 2, jnp.exp(xs) * jnp.sin(ys))
+    series = 1.0 + z * (0.5 + z * (1.0 / 6.0 + z / 24.0))
+    return jnp.where(small, series, em1 / zs)
 
 
 def _sin_over(R, u):
@@ -417,3 +420,486 @@ def sample(command, dt=None, t_end=None, n=None):
     n = _v.check_count("n", n, minimum=2)
     t = jnp.linspace(0.0, t_end, n)
     return t, command.position(t), command.velocity(t)
+
+
+# ==== segmented commands (issue 4) ====
+# Free segment layouts of CPRVPR-form segments (generalising M-CPRVPR,
+# eq. 3.47-3.51): free durations and distance fractions, segments that are
+# individually or only jointly zero-vibration, several modes, and segment
+# commands convolved with a shaper.  Exact extrema (peak velocity and
+# acceleration, overshoot) come from closed forms: every CPRVPR-form segment
+# spans exactly one period of its rate R_k = 2 pi / d_k, so its velocity
+# c0 + rho cos(R u - phi) attains c0 +- rho and its acceleration +- R rho.
+
+import functools  # noqa: E402
+
+import numpy as np  # noqa: E402  (Python-layer validation only)
+
+
+def _safe_hypot(a, b):
+    """sqrt(a^2 + b^2) with a finite (zero) gradient at a = b = 0."""
+    s = a * a + b * b
+    pos = s > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, s, 1.0)), 0.0)
+
+
+@pytree_dataclass
+class Segmented:
+    """K consecutive CPRVPR-form segments with free durations and distance fractions.
+
+    Segment k (k = 0..K-1) lasts ``durations[k]`` = d_k, covers
+    ``fractions[k] * distance`` = L_k and, with R_k = 2 pi / d_k and u the time
+    into the segment, has the position and velocity of eq. 2.32 with its own
+    cycloid excursion ``cycloid[k]`` (L2) and versine excursion ``versine[k]`` (L3):
+
+        y_k(u) = L_k u/d_k - (L2_k/2pi) sin(R_k u) + (L3_k/2pi)(1 - cos(R_k u)),
+        v_k(u) = (R_k/2pi) (L_k - L2_k cos(R_k u) + L3_k sin(R_k u))
+
+    (the velocity is the derivative of eq. 2.32; the printed eq. 2.33 has the
+    wrong sign on the sine term).  The ramp excursion is L1_k = L_k - L2_k - L3_k.
+    :func:`segmented` chooses L2, L3 by eq. 2.34 per segment (each segment
+    zero-vibration); :func:`segmented_joint` and :func:`segmented_multimode`
+    only make the whole command zero-vibration.  All fields are array leaves:
+    the command is differentiable in every one of them and batches with vmap.
+
+    The velocity generally jumps at t = 0, at segment boundaries and at the end
+    (a CPRVPR segment starts at v = L_k R_k^2/(2 pi omega^2) ... see
+    :attr:`velocity_jumps`); :attr:`peak_acceleration` is the largest
+    acceleration *between* such jumps.
+    """
+
+    distance: Any
+    durations: Any
+    fractions: Any
+    cycloid: Any
+    versine: Any
+
+    # ---------------------------------------------------------------- layout
+    @property
+    def segments(self) -> int:
+        """Number of segments K (static)."""
+        return self.durations.shape[-1]
+
+    @property
+    def duration(self):
+        return jnp.sum(self.durations, axis=-1)
+
+    @property
+    def starts(self):
+        return jnp.cumsum(self.durations, axis=-1) - self.durations
+
+    @property
+    def rates(self):
+        return 2 * jnp.pi / self.durations
+
+    @property
+    def segment_distances(self):
+        return _as_float(self.distance)[..., None] * self.fractions
+
+    @property
+    def excursions(self):
+        """Array [..., K, 3] of (L1, L2, L3) per segment (ramp, cycloid, versine; eq. 2.34 notation)."""
+        Lk = self.segment_distances
+        return jnp.stack([Lk - self.cycloid - self.versine, self.cycloid, self.versine], axis=-1)
+
+    def _coefficients(self):
+        d = self.durations
+        return self.segment_distances / d, -self.cycloid / d, self.versine / d
+
+    @property
+    def trig(self) -> TrigSegments:
+        """The same command as a :class:`TrigSegments` (velocity c0 + c1 cos + c2 sin per segment)."""
+        c0, c1, c2 = self._coefficients()
+        return TrigSegments(self.starts, self.durations, self.rates, c0, c1, c2)
+
+    # ---------------------------------------------------------------- move protocol
+    @property
+    def distance_travelled(self):
+        """Net displacement from the segment integrals (equals ``distance``; a check)."""
+        return self.trig.distance
+
+    # The kernels below are jitted module functions (one compilation per shape instead of one per primitive
+    # when called eagerly; inlined when called under an outer jit / vmap / grad).
+    def transform(self, lam):
+        return _seg_call(self, "transform", lam)
+
+    def position(self, t):
+        return _seg_call(self, "position", t)
+
+    def velocity(self, t):
+        return _seg_call(self, "velocity", t)
+
+    def acceleration(self, t):
+        return _seg_call(self, "acceleration", t)
+
+    # ---------------------------------------------------------------- exact extrema
+    def _amplitude(self):
+        return _seg_amplitude(self)
+
+    @property
+    def segment_velocity_range(self):
+        """Array [..., K, 2]: exact (min, max) velocity of each segment, c0 -+ sqrt(c1^2 + c2^2)."""
+        c0, _, _, rho = self._amplitude()
+        return jnp.stack([c0 - rho, c0 + rho], axis=-1)
+
+    @property
+    def peak_velocity(self):
+        """max_t |v(t)|, exact: max_k (|c0_k| + rho_k)."""
+        c0, _, _, rho = self._amplitude()
+        return jnp.max(jnp.abs(c0) + rho, axis=-1)
+
+    @property
+    def min_velocity(self):
+        """min_t v(t), exact (>= 0 means monotone position for a positive move)."""
+        c0, _, _, rho = self._amplitude()
+        return jnp.min(c0 - rho, axis=-1)
+
+    @property
+    def segment_peak_acceleration(self):
+        """Array [..., K]: exact max |a| inside each segment, R_k sqrt(c1^2 + c2^2)."""
+        _, _, _, rho = self._amplitude()
+        return self.rates * rho
+
+    @property
+    def peak_acceleration(self):
+        """Largest |acceleration| between velocity jumps (exact, closed form)."""
+        return jnp.max(self.segment_peak_acceleration, axis=-1)
+
+    @property
+    def velocity_jumps(self):
+        """Array [..., K+1]: velocity steps at t = 0, at each segment boundary and at the end.
+
+        v_k(0) = v_k(d_k) = c0_k + c1_k (one full period per segment), so the
+        jumps are v_0(0), v_{k+1}(0) - v_k(d_k) and -v_{K-1}(d_{K-1}).
+        Each is an impulse of acceleration (jump * Dirac delta).
+        """
+        c0, c1, _ = self._coefficients()
+        edge = c0 + c1
+        z = jnp.zeros_like(edge[..., :1])
+        return jnp.concatenate([edge, z], axis=-1) - jnp.concatenate([z, edge], axis=-1)
+
+    def _critical_positions(self):
+        """Positions at every candidate extremum: segment ends and interior zeros of v (exact)."""
+        return _seg_critical(self)
+
+    def _critical_positions_impl(self):
+        c0, c1, c2, rho = self._amplitude()
+        R, d = self.rates, self.durations
+        offsets = jnp.cumsum(self.segment_distances, axis=-1) - self.segment_distances
+        phi = jnp.arctan2(c2, c1)
+        ratio = jnp.where(rho > 0, -c0 / jnp.where(rho > 0, rho, 1.0), 2.0)
+        valid = jnp.abs(ratio) <= 1.0
+        ac = jnp.arccos(jnp.clip(ratio, -1.0, 1.0))
+        # Envelope theorem: y'(u*) = 0, so u* carries no gradient (and arccos' blow-up is avoided).
+        u = jax.lax.stop_gradient(jnp.stack([jnp.mod(phi + ac, 2 * jnp.pi), jnp.mod(phi - ac, 2 * jnp.pi)], -1)
+                                  / R[..., None])
+        y = (offsets[..., None] + c0[..., None] * u + c1[..., None] * _sin_over(R[..., None], u)
+             + c2[..., None] * _one_minus_cos_over(R[..., None], u))
+        ends = jnp.concatenate([jnp.zeros_like(offsets[..., :1]), offsets + self.segment_distances], axis=-1)
+        return y, valid[..., None] & jnp.ones_like(u, dtype=bool), ends
+
+    @property
+    def max_position(self):
+        y, valid, ends = self._critical_positions()
+        inner = jnp.max(jnp.where(valid, y, -jnp.inf).reshape(*y.shape[:-2], -1), axis=-1)
+        return jnp.maximum(inner, jnp.max(ends, axis=-1))
+
+    @property
+    def min_position(self):
+        y, valid, ends = self._critical_positions()
+        inner = jnp.min(jnp.where(valid, y, jnp.inf).reshape(*y.shape[:-2], -1), axis=-1)
+        return jnp.minimum(inner, jnp.min(ends, axis=-1))
+
+    @property
+    def max_overshoot(self):
+        """Largest excursion beyond the target or behind the start, in distance units (exact, >= 0).
+
+        max(max_t s (y(t) - L), max_t -s y(t), 0) with s = sign(L).
+        """
+        L = _as_float(self.distance)
+        s = jnp.sign(L)
+        hi = jnp.where(s >= 0, self.max_position - L, -(self.min_position - L))
+        lo = jnp.where(s >= 0, -self.min_position, self.max_position)
+        return jnp.maximum(jnp.maximum(hi, lo), 0.0)
+
+    def deflection(self, t, omega, zeta=0.0):
+        """Deflection of the mode relative to the command, delta(t), exact (closed-form segment integrals).
+
+        delta'' + 2 zeta omega delta' + omega^2 delta = -y''(t) (base-excited mode:
+        pendulum swing, arm-tip deflection), zero initial conditions.  With
+        mu = -zeta omega + i omega_d,
+        delta(t) = -Im[mu e^{mu t} int_0^t v(s) e^{-mu s} ds] / omega_d
+        (integration by parts; velocity jumps are included).  After the move
+        its amplitude relative to a unit step's is the residual vibration V of eq. 2.6.
+        """
+        return _seg_deflection(self, _as_float(t), _as_float(omega), _as_float(zeta))
+
+    def _deflection_impl(self, t, omega, zeta):
+        t = _as_float(t)
+        w, z = _as_float(omega), _as_float(zeta)
+        wd = w * jnp.sqrt(1.0 - z**2)
+        mu = jax.lax.complex(-z * w, wd)
+        nu = -mu
+        tr = self.trig
+        tt = t[..., None]
+        u = jnp.clip(tt - tr.starts, 0.0, tr.durations)
+        R = tr.rates
+        e_plus = u * phi1((nu + 1j * R) * u)
+        e_minus = u * phi1((nu - 1j * R) * u)
+        seg = tr.c0 * u * phi1(nu * u) + tr.c1 * 0.5 * (e_plus + e_minus) + tr.c2 * (e_plus - e_minus) / 2j
+        q = jnp.sum(jnp.exp(nu * tr.starts) * seg, axis=-1)
+        return -jnp.imag(mu * jnp.exp(mu * t) * q) / wd
+
+    def max_deflection(self, omega, zeta=0.0, n=2001):
+        """max |delta(t)| over the move [0, duration], on a uniform grid of ``n`` points (grid-based)."""
+        n = _v.check_count("n", n, minimum=2)
+        s = jnp.linspace(0.0, 1.0, n)
+        t = s * self.duration[..., None] if jnp.ndim(self.duration) else s * self.duration
+        return jnp.max(jnp.abs(self.deflection(t, omega, zeta)), axis=-1)
+
+
+@functools.partial(jax.jit, static_argnames=("method",))
+def _seg_call(cmd, method, x):
+    return getattr(cmd.trig, method)(x)
+
+
+@jax.jit
+def _seg_amplitude(cmd):
+    c0, c1, c2 = cmd._coefficients()
+    return c0, c1, c2, _safe_hypot(c1, c2)
+
+
+@jax.jit
+def _seg_critical(cmd):
+    return cmd._critical_positions_impl()
+
+
+@jax.jit
+def _seg_deflection(cmd, t, omega, zeta):
+    return cmd._deflection_impl(t, omega, zeta)
+
+
+def _check_layout(distance, durations, fractions, duration=None, sum_tol=1e-9):
+    """Python-layer checks of a segment layout; returns (durations, fractions) as float arrays."""
+    _v.check_finite("distance", distance)
+    if not _v.is_traced(distance) and np.any(np.asarray(distance, float) == 0):
+        raise ValueError("distance=0.0 is invalid: allowed range is distance != 0 (finite)")
+    durations = _as_float(durations)
+    fractions = _as_float(fractions)
+    if durations.ndim == 0 or durations.shape[-1] < 1:
+        raise ValueError(f"durations has {0 if durations.ndim == 0 else durations.shape[-1]} segments: "
+                         "allowed are 1-D arrays with >= 1 segment (segment count >= 1)")
+    if fractions.shape != durations.shape:
+        raise ValueError(f"fractions has shape {fractions.shape} but durations has {durations.shape}: "
+                         "allowed are arrays of equal shape (one fraction per segment)")
+    _v.check_positive("durations", durations)
+    _v.check_positive("fractions", fractions)
+    if not _v.is_traced(fractions):
+        f = np.asarray(fractions, float)
+        total = np.sum(f, axis=-1)
+        if np.any(np.abs(total - 1.0) > sum_tol):
+            raise ValueError(f"fractions sum to {float(np.ravel(total)[0])!r}: allowed are fractions summing to 1 "
+                             f"(within {sum_tol:g})")
+    if not _v.is_traced(durations):
+        d = np.asarray(durations, float)
+        with np.errstate(over="ignore", divide="ignore"):
+            rate_ok = np.all(np.isfinite(2 * np.pi / d))
+        if not rate_ok:
+            raise ValueError(f"durations={d.min()!r} makes a segment undefined: allowed are durations with "
+                             "finite rate 2 pi / d")
+        if duration is not None and not _v.is_traced(duration):
+            _v.check_positive("duration", duration)
+            total = np.sum(d, axis=-1)
+            if np.any(np.abs(total - np.asarray(duration, float)) > sum_tol * np.maximum(1.0, np.abs(total))):
+                raise ValueError(f"durations sum to {float(np.ravel(total)[0])!r}: allowed are durations summing to "
+                                 f"duration={float(np.ravel(duration)[0])!r}")
+    return durations, fractions
+
+
+@jax.jit
+def _individual_excursions(distance, durations, fractions, omega, zeta):
+    Lk = _as_float(distance)[..., None] * fractions
+    _, L2, L3 = cprvpr_excursions(Lk, durations, omega[..., None] if jnp.ndim(omega) else omega,
+                                  zeta[..., None] if jnp.ndim(zeta) else zeta)
+    return L2, L3
+
+
+def _check_finite_command(cmd, name="durations"):
+    if not _v.is_traced(cmd):
+        leaves = [np.asarray(x) for x in (cmd.cycloid, cmd.versine)]
+        if not all(np.all(np.isfinite(x)) for x in leaves):
+            raise ValueError(f"{name} make a segment undefined (non-finite excursions): allowed are layouts with "
+                             "finite eq. 2.34 excursions")
+    return cmd
+
+
+def segmented(distance, durations, fractions, omega, zeta=0.0, *, duration=None):
+    """K consecutive CPRVPR segments, each zero-vibration at (omega, zeta) by eq. 2.34 (free M-CPRVPR).
+
+    Segment k covers ``fractions[k] * distance`` in ``durations[k]``; the
+    total duration is ``sum(durations)`` (checked against ``duration`` when
+    given) and ``fractions`` must sum to 1.  Equal durations and fractions
+    give the thesis's M-CPRVPR (eq. 3.47-3.51, :func:`mcprvpr`).  Each
+    segment's excursions are eq. 2.34 with L = L_k and R = 2 pi / d_k, so the
+    whole command has P(lam) = 0 at the mode for every layout.  Returns a
+    :class:`Segmented` with ``.durations`` and ``.fractions``; differentiable
+    in distance, durations, fractions, omega and zeta.
+    """
+    durations, fractions = _check_layout(distance, durations, fractions, duration)
+    _v.check_positive("omega", omega)
+    _v.check_zeta(zeta)
+    w, z = _as_float(omega), _as_float(zeta)
+    L2, L3 = _individual_excursions(distance, durations, fractions, w, z)
+    return _check_finite_command(Segmented(_as_float(distance), durations, fractions, L2, L3))
+
+
+def _basis(durations, fractions, distance, lam):
+    """Transform pieces at poles ``lam`` [M]: ramp part p0 [M] and d P / d(L2, L3) as [M, K] each."""
+    d = durations
+    starts = jnp.cumsum(d, axis=-1) - d
+    R = 2 * jnp.pi / d
+    lam = lam[..., None]
+    ex = jnp.exp(lam * starts)
+    e_plus = d * phi1((lam + 1j * R) * d)
+    e_minus = d * phi1((lam - 1j * R) * d)
+    Lk = _as_float(distance)[..., None] * fractions
+    p0 = jnp.sum(ex * Lk * phi1(lam * d), axis=-1)
+    g2 = -ex * (R / (2 * jnp.pi)) * 0.5 * (e_plus + e_minus)
+    g3 = ex * (R / (2 * jnp.pi)) * (e_plus - e_minus) / 2j
+    return p0, g2, g3
+
+
+def _project_excursions(distance, durations, fractions, lam, x0, mask=None):
+    """Closest (L2, L3) to ``x0`` [2K] with P(lam_m) = 0 for every pole: exact, linear in the excursions.
+
+    Solves min |x - x0|^2 s.t. A x = b (2M real rows: Re and Im of P) in
+    closed form, x = x0 - A^T (A A^T)^-1 (A x0 - b) (A A^T is 2M x 2M; a
+    1e-13 relative ridge keeps it invertible when two rows are parallel).
+    ``mask`` [K] (optional, boolean) marks the segments that exist: the
+    others (padding of the optimiser) get zero columns, so they stay at x0.
+    Returns (L2, L3).
+    """
+    K = durations.shape[-1]
+    p0, g2, g3 = _basis(durations, fractions, distance, lam)
+    if mask is not None:
+        g2, g3 = g2 * mask, g3 * mask
+    G = jnp.concatenate([g2, g3], axis=-1)  # [M, 2K] complex
+    A = jnp.concatenate([jnp.real(G), jnp.imag(G)], axis=0)  # [2M, 2K]
+    b = -jnp.concatenate([jnp.real(p0), jnp.imag(p0)], axis=0)
+    # Row scaling (each pole's rows by its own magnitude) keeps the system well conditioned.
+    scale = jnp.maximum(jnp.max(jnp.abs(A), axis=-1, keepdims=True), 1e-300)
+    A, b = A / scale, b / scale[..., 0]
+    AAt = A @ A.T
+    ridge = 1e-13 * jnp.trace(AAt) / AAt.shape[0]
+    y = jnp.linalg.solve(AAt + ridge * jnp.eye(AAt.shape[0]), A @ x0 - b)
+    x = x0 - A.T @ y
+    return x[:K], x[K:]
+
+
+@jax.jit
+def _joint(distance, durations, fractions, omegas, zetas, excursions):
+    w = jnp.atleast_1d(_as_float(omegas))
+    z = jnp.broadcast_to(jnp.atleast_1d(_as_float(zetas)), w.shape)
+    from .vibration import pole
+
+    lam = pole(w, z)
+    if excursions is None:
+        L2, L3 = _individual_excursions(distance, durations, fractions, w[0], z[0])
+    else:
+        L2, L3 = excursions[..., 0], excursions[..., 1]
+    x0 = jnp.concatenate([L2, L3], axis=-1)
+    L2, L3 = _project_excursions(_as_float(distance), durations, fractions, lam, x0)
+    return Segmented(_as_float(distance), durations, fractions, L2, L3)
+
+
+def _check_excursions(excursions, durations):
+    if excursions is None:
+        return None
+    e = _as_float(excursions)
+    if e.shape != durations.shape + (2,):
+        raise ValueError(f"excursions has shape {e.shape}: allowed shape is {durations.shape + (2,)} "
+                         "(cycloid L2 and versine L3 per segment)")
+    _v.check_finite("excursions", e)
+    return e
+
+
+def segmented_joint(distance, durations, fractions, omega, zeta=0.0, excursions=None, *, duration=None):
+    """Segments that are only *jointly* zero-vibration at (omega, zeta).
+
+    Each segment has the CPRVPR form of :class:`Segmented`, but its cycloid
+    and versine excursions (L2_k, L3_k) are free: ``excursions`` [K, 2] is a
+    proposal, and the command uses the closest excursions (least squares)
+    satisfying Re P(lam) = Im P(lam) = 0 for the whole command -- two linear
+    equations in the 2K excursions (eq. 2.6 with the segment integrals),
+    solved exactly.  With ``excursions=None`` the proposal is eq. 2.34 per
+    segment, which already satisfies them (then this equals :func:`segmented`).
+    """
+    durations, fractions = _check_layout(distance, durations, fractions, duration)
+    _v.check_positive("omega", omega)
+    _v.check_zeta(zeta)
+    if jnp.ndim(omega) or jnp.ndim(zeta):
+        raise ValueError("omega and zeta must be scalars here: use segmented_multimode for several modes")
+    excursions = _check_excursions(excursions, durations)
+    return _check_finite_command(_joint(distance, durations, fractions, omega, zeta, excursions))
+
+
+def segmented_multimode(distance, durations, fractions, omegas, zetas=0.0, excursions=None, *, duration=None):
+    """One segmented command with zero residual vibration at every mode (omegas[i], zetas[i]).
+
+    The single-actuator reading of eq. 2.35-2.36: instead of one CPRVPR per
+    mode (eq. 2.35 gives one command per degree of freedom), the 2K free
+    excursions of a K-segment command are projected onto the 2M linear
+    equations P(lam_i) = 0, i = 1..M.  Needs K >= M segments.
+    """
+    durations, fractions = _check_layout(distance, durations, fractions, duration)
+    w = jnp.atleast_1d(_as_float(omegas))
+    z = jnp.atleast_1d(_as_float(zetas))
+    if w.ndim != 1 or z.ndim != 1 or (z.shape != w.shape and z.shape != (1,)):
+        raise ValueError(f"omegas and zetas must be 1-D of equal length (or a scalar zeta): got {w.shape}, {z.shape}")
+    _v.check_positive("omegas", w)
+    _v.check_zeta(z, "zetas")
+    K, M = durations.shape[-1], w.shape[0]
+    if K < M:
+        raise ValueError(f"segments={K} is invalid for {M} modes: allowed are segment counts >= {M} "
+                         "(2 real equations per mode, 2 free excursions per segment)")
+    excursions = _check_excursions(excursions, durations)
+    return _check_finite_command(_joint(distance, durations, fractions, w, z, excursions))
+
+
+def segmented_shaped(distance, durations, fractions, omega, zeta=0.0, shaper=None, *, duration=None):
+    """A :func:`segmented` command convolved with an impulse ``shaper`` (the hybrid idea, section 2.5.3.3, generalised).
+
+    ``shaper`` defaults to the ZV shaper of eq. 2.11 at (omega, zeta), which
+    with one segment is the hybrid shaper of Yavuz et al. (2011).  The total
+    duration is ``sum(durations) + shaper.duration`` and transforms multiply, so
+    V = V_segments * V_shaper (both zero at the mode).
+    """
+    base = segmented(distance, durations, fractions, omega, zeta, duration=duration)
+    if shaper is None:
+        from .shapers import zv
+
+        shaper = zv(omega, zeta)
+    if not isinstance(shaper, Shaper):
+        raise ValueError(f"shaper={shaper!r} is invalid: allowed is a jshape.Shaper")
+    return Shaped(base, shaper)
+
+
+def equal_layout(segments):
+    """Equal durations and fractions (the M-CPRVPR layout, eq. 3.47-3.48) as fractions of the total: (d/tau, f)."""
+    segments = _v.check_count("segments", segments)
+    ones = jnp.ones(segments) / segments
+    return ones, ones
+
+
+def command_peaks(command, n=4001):
+    """Grid-based (peak |velocity|, peak |acceleration|, min velocity) of any command on ``n`` points.
+
+    For :class:`Segmented` use the exact properties instead; this is for
+    :class:`Shaped` and other commands whose extrema have no closed form.
+    Velocity jumps (impulses of acceleration) are not counted.
+    """
+    n = _v.check_count("n", n, minimum=2)
+    t = jnp.linspace(0.0, 1.0, n) * command.duration
+    v = command.velocity(t)
+    a = command.acceleration(t)
+    return jnp.max(jnp.abs(v)), jnp.max(jnp.abs(a)), jnp.min(v)
