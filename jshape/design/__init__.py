@@ -22,11 +22,15 @@ _EXPORTS = {
     "SolveResult": "solver",
     "solve_problem": "solver",
     "fit_curves": "fits",
+    "CurveFit": "fits",
+    "constraint_set": "recipes",
     # fronts
     "pareto_front": "fronts",
     "Front": "fronts",
     # smooth commands
     "optimize_command": "command_opt",
+    "optimize_commands": "command_opt",
+    "shortest_command": "command_opt",
     "CommandResult": "command_opt",
 }
 

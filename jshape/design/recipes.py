@@ -1,0 +1,560 @@
+"""Named shaper families solved from their constraint equations (layer 4).
+
+``solve(name, omega, zeta, vtol)`` and ``solve_batch(name, omega, zetas, vtols)``
+return exact (Newton-polished, residual <= 1e-10) shapers at any damping ratio
+and tolerable vibration -- the published curve fits of Tables 2.1-2.4 and
+eq. 2.18 are never used, except by the tests and ``experiments/curve_fits.py``
+to compare.
+
+Exact constraint set behind each name
+-------------------------------------
+Notation: V(r) is the residual vibration (eq. 2.6) at the frequency ratio r
+(actual/modelled frequency, damping held at the model's zeta), t_1 = 0, all
+times ordered (consecutive gaps >= 1e-4 T0), minimum duration (eq. 2.9) among
+the roots found.  Every system is *square* (as many equations as unknowns):
+
+``zv, zvd, zvdd, zvddd`` (k = 0..3; n = k + 2 impulses, free amplitudes)
+    sum_j A_j t_j^i exp(lam t_j) = 0 at r = 1 for i = 0..k (eq. 2.6-2.7, 2.12
+    and repeated), sum A = 1 (eq. 2.8), A >= 0 (eq. 2.10, filter).
+    2k + 3 equations, 2k + 3 unknowns.  Closed forms eq. 2.11, 2.13-2.15.
+
+``ei, ei2h, ei3h`` (h = 1, 2, 3 humps; n = h + 2 impulses, free amplitudes)
+    the sensitivity curve has h + 1 zeros alternating with h humps of height
+    vtol and zero slope, from low to high frequency, the middle feature at the
+    model: a hump V(1) = vtol, V'(1) = 0 for odd h (EI, 3H-EI), a zero V(1) = 0
+    for even h (2H-EI); every other zero and hump sits at a *free* frequency
+    (EI: 2, 2H-EI: 4, 3H-EI: 6 unknown ratios).  Plus sum A = 1, A >= 0; filters:
+    the free frequencies ordered around r = 1 and V <= vtol between the outer
+    zeros.  (EI: 7 x 7, 2H-EI: 11 x 11, 3H-EI: 15 x 15.)  At zeta = 0 this
+    reproduces eq. 2.16, 2.19-2.20 and 2.21-2.22 exactly (tests).  This is
+    Singhose's EI statement (V = vtol with zero slope at the model, zero
+    vibration at two frequencies bracketing it) and its multi-hump extension.
+
+``ei-td`` (the constraint set that eq. 2.17-2.18's published fit matches)
+    three impulses, t_3 = T_d = T0 / sqrt(1 - zeta^2) (pinned, eq. 2.17),
+    V(1) = vtol *without* the zero-slope condition, zeros at two free
+    frequencies, sum A = 1, A >= 0.  Its hump is not at the model and exceeds
+    vtol for zeta > 0 (5.05 % at zeta = 0.3); kept to document the published fit.
+
+``ps-*`` / ``um-*`` (negative shapers, amplitudes fixed)
+    amplitudes [1, -2, 2, ..., -2, 2] (partial sum, eq. 2.25-2.26) or
+    [1, -1, 1, ..., 1] (unity magnitude, eq. 2.27), n odd; only the n - 1 times
+    (and free frequencies) are unknown.  ``ps-zv, um-zv``: n = 3, zero vibration;
+    ``ps-zvd, um-zvd``: n = 5, zero vibration and derivative; ``ps-zvdd``,
+    ``ps-zvddd`` (and ``um-``): n = 7, 9 with 2, 3 zero derivatives;
+    ``ps-ei, um-ei``: n = 5 with the EI set above; ``ps-ei2h, um-ei2h``: n = 7 with
+    the 2H-EI set; ``ps-ei3h, um-ei3h``: n = 9 with the 3H-EI set.
+
+Seeds (never the published fits)
+--------------------------------
+* positive families: the undamped closed form at the requested vtol (eq. 2.11-2.22,
+  with the zero/hump frequencies of the closed forms derived in ``_closed_ei``);
+* negative zero-derivative families: a deterministic batched multi-start (random
+  ordered times, 64-256 seeds, vmapped LM) at zeta = 0 -- the minimum-duration
+  valid root is memoised per process (:func:`anchor`);
+* negative EI-type families: the times of the negative zero-derivative family of
+  the same order (EI ~ ZVD, 2H ~ ZVDD, 3H ~ ZVDDD) perturbed by 2-10 %, with the
+  positive closed form's free frequencies scaled about r = 1 (256 per hump), at
+  zeta = 0 and vtol = 5 %, memoised likewise.
+
+From the anchor, adaptive predictor-corrector continuation in (zeta, vtol)
+(secant predictor, LM corrector, step halving when the corrector fails, the
+structure filter breaks or the corrector lands more than 0.1 (normalised units)
+from the predictor -- a jump to another root: without that check ZVDDD at
+zeta = 0.42 landed on the longer root with times 0, 1.5, 2, 2.5, 3 T_d/2, which
+passes every filter) to the target, per element under ``vmap``.  One compiled
+kernel per family (:func:`_solve_kernel`, 16 lanes, applied chunk by chunk)
+serves single solves, small batches, the multi-start anchors and fallbacks; batches of
+>= 32 elements sharing one vtol go through a coarse zeta ladder instead (one
+continuation on 16-ish ladder points, cubic interpolation of the ladder roots as
+seeds, one vmapped Newton correction).  A final ``jax.lax.custom_root`` attaches
+the implicit derivatives d(times, amplitudes)/d(zeta, vtol).
+
+Where the families exist
+------------------------
+The continuation follows one branch; the structure filter (ordered times and
+free frequencies, 0 < r < 3, V <= vtol between the outer zeros) rejects a
+branch change.  Measured limits: ZV..ZVDDD converge for zeta <= 0.9 (0.95
+fails: the times grow like 1/sqrt(1 - zeta^2)); 3H-EI at 5 % exists up to
+zeta ~ 0.27 (its highest zero escapes to high frequency), at 15 % up to ~0.15;
+2H-EI at 30 % fails at zeta = 0.2.  Outside, the solve reports non-convergence.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import warnings
+from typing import Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import validation as _v
+from . import constraints as C
+from .solver import (FAST_COMPILE, Problem, SolveResult, TOL, lm_solve, make_context, _continue, _implicit, _result,
+                     check_feasible)
+
+#: Nominal continuation step in zeta (the first step is zeta / ceil(zeta / _DZETA); adaptive after).
+_DZETA = 0.05
+#: Nominal continuation step in vtol for the negative families (anchored at vtol = 5 %).
+_DVTOL = 0.01
+_GAP = 1e-4
+
+
+@dataclasses.dataclass(frozen=True)
+class Family:
+    """A named family: its :class:`Problem`, seeding strategy and shape parameters (static)."""
+
+    name: str
+    problem: Problem
+    seeding: str  # "closed", "multistart" or "chain"
+    order: int = 0  # zero-derivative order (ZV-type)
+    humps: int = 0  # EI-type
+    rule: Optional[str] = None  # None (positive), "ps", "um"
+    n_seeds: int = 1
+
+    @property
+    def positive(self):
+        return self.rule is None
+
+
+def _amps(rule, n):
+    m = 2.0 if rule == "ps" else 1.0
+    return tuple([1.0] + [(-1.0) ** i * m for i in range(1, n)])
+
+
+def _zv_family(name, k, rule=None):
+    n = k + 2 if rule is None else 2 * k + 3
+    cons = C.zero_derivatives(k) + (C.Ordered(min_gap=_GAP),)
+    if rule is None:
+        cons = cons + (C.UnitSum(), C.Positive())
+        return Family(name, Problem(n, cons, name=name), "closed", order=k)
+    return Family(name, Problem(n, cons, amplitudes=_amps(rule, n), name=name), "multistart", order=k, rule=rule,
+                  n_seeds=64 * (k + 1))
+
+
+def _ei_family(name, h, rule=None):
+    n = h + 2 if rule is None else 2 * h + 3
+    vib, n_free, roles = C.multi_hump(h)
+    cons = vib + (C.Ordered(min_gap=_GAP), C.FreqOrder(below=n_free // 2), C.BandBetween(0, n_free - 1))
+    if rule is None:
+        cons = cons + (C.UnitSum(), C.Positive())
+        return Family(name, Problem(n, cons, n_free=n_free, name=name), "closed", humps=h)
+    return Family(name, Problem(n, cons, amplitudes=_amps(rule, n), n_free=n_free, name=name), "chain", humps=h,
+                  rule=rule, n_seeds=256 * h)
+
+
+def _build():
+    fam = {}
+    for k, base in enumerate(("zv", "zvd", "zvdd", "zvddd")):
+        fam[base] = _zv_family(base, k)
+        for rule in ("ps", "um"):
+            fam[f"{rule}-{base}"] = _zv_family(f"{rule}-{base}", k, rule)
+    for h, base in ((1, "ei"), (2, "ei2h"), (3, "ei3h")):
+        fam[base] = _ei_family(base, h)
+        for rule in ("ps", "um"):
+            fam[f"{rule}-{base}"] = _ei_family(f"{rule}-{base}", h, rule)
+    # eq. 2.17's variant: t_3 pinned at the damped period, V(1) = vtol without the slope condition.
+    feat = C.Features((("zero", 1.0, 0, 0, 0), ("value", 1.0, None, 0, 0), ("zero", 1.0, 1, 0, 0)))
+    cons = (feat, C.TimeEquals(2, 1.0, True), C.UnitSum(), C.Positive(), C.Ordered(min_gap=_GAP), C.FreqOrder(1))
+    fam["ei-td"] = Family("ei-td", Problem(3, cons, n_free=2, name="ei-td"), "closed", humps=1)
+    return fam
+
+
+#: Every named family (the issue's 17 plus the negative ZVDD/ZVDDD used as seeds).
+FAMILIES = _build()
+_BASE_OF_HUMPS = {1: "zvd", 2: "zvdd", 3: "zvddd"}
+
+
+def _canonical(name):
+    key = str(name).lower().replace("_", "-")
+    _v.check_choice("name", key, tuple(FAMILIES))
+    return key
+
+
+# ----------------------------------------------------------------------------- undamped closed forms (seeds)
+def _closed_zv(k):
+    n = k + 2
+    amps = jnp.asarray([math.comb(n - 1, i) for i in range(n)], dtype=float) / 2.0 ** (n - 1)
+    return amps, jnp.arange(n, dtype=float) / 2.0, jnp.zeros((0,))
+
+
+def _closed_ei(h, V):
+    """Undamped EI-type closed forms (eq. 2.16, 2.19-2.22) and their zero/hump frequencies."""
+    if h == 1:
+        amps = jnp.stack([(1 + V) / 4, (1 - V) / 2, (1 + V) / 4])
+        r = jnp.arccos(-(1 - V) / (1 + V)) / jnp.pi
+        return amps, jnp.asarray([0.0, 0.5, 1.0]), jnp.stack([r, 2.0 - r])
+    if h == 2:
+        X = (V**2 * (jnp.sqrt(1 - V**2) + 1)) ** (1 / 3)
+        a1 = (3 * X**2 + 2 * X + 3 * V**2) / (16 * X)
+        amps = jnp.stack([a1, 0.5 - a1, 0.5 - a1, a1])
+        # P = e^{i 1.5 pi r} (8 a1 x^3 + (1 - 8 a1) x), x = cos(pi r / 2)
+        xz = jnp.sqrt((8 * a1 - 1) / (8 * a1))
+        xh = jnp.sqrt((8 * a1 - 1) / (24 * a1))
+        r = lambda x: 2.0 / jnp.pi * jnp.arccos(x)  # noqa: E731
+        return amps, jnp.asarray([0.0, 0.5, 1.0, 1.5]), jnp.stack([r(xz), r(xh), r(-xh), r(-xz)])
+    a1 = (1 + 3 * V + 2 * jnp.sqrt(2 * V * (V + 1))) / 16
+    a2 = (1 - V) / 4
+    a3 = 1 - 2 * (a1 + a2)
+    amps = jnp.stack([a1, a2, a3, a2, a1])
+    # P = e^{i 2 pi r} (4 a1 x^2 + 2 a2 x + a3 - 2 a1), x = cos(pi r)
+    disc = jnp.sqrt(4 * a2**2 - 16 * a1 * (a3 - 2 * a1))
+    xb = (-2 * a2 + disc) / (8 * a1)
+    xa = (-2 * a2 - disc) / (8 * a1)
+    xv = -a2 / (4 * a1)
+    r = lambda x: jnp.arccos(x) / jnp.pi  # noqa: E731
+    return amps, jnp.asarray([0.0, 0.5, 1.0, 1.5, 2.0]), jnp.stack(
+        [r(xb), r(xv), r(xa), 2 - r(xa), 2 - r(xv), 2 - r(xb)])
+
+
+#: vtol of the memoised anchors of the negative families (continuation in vtol reaches the others).
+_VTOL_ANCHOR = 0.05
+_ANCHORS = {}
+
+
+def _seed_batch(fam, key=0):
+    """Deterministic multi-start seeds at zeta = 0 for a negative family (normalised units)."""
+    p = fam.problem
+    k1, k2, k3 = jax.random.split(jax.random.PRNGKey(key), 3)
+    if fam.seeding == "multistart":
+        D = (fam.order + 1) / 2.0
+        return jnp.sort(jax.random.uniform(k1, (fam.n_seeds, p.n_time)) * D, axis=1)
+    # chain: the negative zero-derivative family of the same order (EI ~ ZVD, 2H ~ ZVDD, 3H ~ ZVDDD),
+    # times perturbed by 2-10 %, and the positive closed form's zeros/humps scaled about r = 1.
+    base = FAMILIES[f"{fam.rule}-{_BASE_OF_HUMPS[fam.humps]}"]
+    tb = jnp.asarray(base.problem.unpack(jnp.asarray(anchor(base)[0])).times[1:])
+    sig = jnp.asarray([0.02, 0.05, 0.1])[jnp.arange(fam.n_seeds) % 3][:, None]
+    T = jnp.sort(tb[None, :] * (1.0 + sig * jax.random.normal(k1, (fam.n_seeds, p.n_time))), axis=1)
+    _, _, f = _closed_ei(fam.humps, jnp.asarray(_VTOL_ANCHOR))
+    s = jax.random.uniform(k2, (fam.n_seeds, 1), minval=0.5, maxval=1.2)
+    return jnp.concatenate([T, 1.0 + s * (f[None, :] - 1.0)], axis=1)
+
+
+def anchor(name):
+    """The memoised undamped root of a negative family at vtol = 5 % (batched multi-start).
+
+    Returns (x, iterations, n_valid) with x in normalised units; computed once per
+    process (deterministic seeds, solved by the family's own batched kernel
+    :func:`_run`, so no extra compilation), the minimum-duration valid root among them.
+    """
+    fam = FAMILIES[_canonical(name)] if isinstance(name, str) else name
+    if fam.seeding == "closed":
+        raise ValueError(f"name={fam.name!r} is invalid: positive families are anchored at their closed forms")
+    if fam.name not in _ANCHORS:
+        S = _seed_batch(fam)
+        K = S.shape[0]
+        va = jnp.full((K,), _VTOL_ANCHOR)
+        res = _run(fam, jnp.ones((K,)), jnp.zeros((K,)), va, jnp.ones((K,), int), S, va,
+                   jnp.zeros((K,), int), jnp.ones((K,), int))
+        conv = np.asarray(res.converged)
+        if not conv.any():
+            raise RuntimeError(f"no valid undamped root found for {fam.name!r} from {fam.n_seeds} seeds")
+        best = int(np.argmin(np.where(conv, np.asarray(res.objective), np.inf)))
+        _ANCHORS[fam.name] = (_pack_np(fam.problem, res)[best], int(np.asarray(res.iterations)[best]),
+                              int(conv.sum()))
+    return _ANCHORS[fam.name]
+
+
+# ----------------------------------------------------------------------------- kernels
+def _closed_anchor(fam, vtol):
+    p = fam.problem
+    if fam.humps == 0:
+        a, t, f = _closed_zv(fam.order)
+    else:
+        a, t, f = _closed_ei(fam.humps, vtol)
+    return p.pack(a, t, f)
+
+
+#: Lanes per call of the batched kernel: every batch is padded to a multiple of it and solved chunk by chunk,
+#: so one compiled kernel per family serves single solves, test batches, multi-start anchors and fallbacks.
+_CHUNK = 16
+#: XLA options of the per-element kernel: backend optimisation level 0 compiles it ~30-40 % faster and it runs
+#: at the same speed (measured: EI kernel 5.6 vs 8.2 s compile, 12.7 vs 11.3 ms per 16-lane call) -- its cost
+#: is the while loops, not the arithmetic.  The table kernels (ladder, corrector) keep the default.
+_FAST_COMPILE = FAST_COMPILE
+
+
+@functools.partial(jax.jit, static_argnames=("fam",), compiler_options=_FAST_COMPILE)
+def _solve_kernel(fam, omega, zeta, vtol, steps, X0, V0, it0, nv0):
+    """Batched solve over the leading axis (all [_CHUNK]; X0 [_CHUNK, m]).
+
+    Per element: a start X0 at (zeta = 0, vtol = V0) -- for the positive families
+    the undamped closed form at the element's own vtol instead -- then
+    continuation to (zeta, vtol) whose first pass polishes a start that is not
+    yet a root (a multi-start seed: at most 100 Levenberg-Marquardt iterations,
+    dropped if it does not converge; a memoised anchor or a closed form already
+    is one), IFT attachment, result.  Iterations: ``it0`` (the anchor's) + the
+    path's LM iterations.
+    """
+    p = fam.problem
+
+    def one(w, z, v, k, x0, v0, i0, n0):
+        if fam.seeding == "closed":
+            x0, v0 = _closed_anchor(fam, jax.lax.stop_gradient(v)), v
+        c0 = jax.lax.stop_gradient(make_context(0.0, v0))
+        c1 = make_context(z, v)
+        x, it = _continue(p, jax.lax.stop_gradient(x0), c0, jax.lax.stop_gradient(c1), k, 30, polish_iter=100)
+        x = _implicit(p, x, c1)
+        return _result(p, x, c1, w, i0 + it, n0)
+
+    return jax.vmap(one)(omega, zeta, vtol, steps, X0, V0, it0, nv0)
+
+
+def _run(fam, omega, zeta, vtol, steps, X0, V0, it0, nv0):
+    """:func:`_solve_kernel` over batches of any length N (arrays [N], X0 [N, m]), chunk by chunk.
+
+    Concrete inputs are padded and gathered in NumPy (no eager XLA ops to compile);
+    traced inputs (``jax.jacfwd`` through :func:`solve`) go through jax.numpy.
+    """
+    traced = any(_v.is_traced(a) for a in (omega, zeta, vtol, X0, V0))
+    xp = jnp if traced else np
+    n = int(np.shape(omega)[0])
+    m = -(-n // _CHUNK) * _CHUNK
+    # canonical (strong) dtypes: weakly typed inputs would compile a second kernel
+    dts = (np.float64, np.float64, np.float64, np.int64, np.float64, np.float64, np.int64, np.int64)
+    args = []
+    for a, d in zip((omega, zeta, vtol, steps, X0, V0, it0, nv0), dts):
+        a = jax.lax.convert_element_type(a, d) if traced else np.asarray(a, dtype=d)
+        if m > n:
+            a = xp.concatenate([a, xp.broadcast_to(a[-1:], (m - n,) + tuple(a.shape[1:]))])
+        args.append(a)
+    outs = [_solve_kernel(fam, *(a[i:i + _CHUNK] for a in args)) for i in range(0, m, _CHUNK)]
+    if traced:
+        res = outs[0] if len(outs) == 1 else jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *outs)
+        return jax.tree_util.tree_map(lambda a: a[:n], res) if m > n else res
+    return jax.tree_util.tree_map(lambda *a: jnp.asarray(np.concatenate([np.asarray(x) for x in a])[:n]), *outs)
+
+
+def _run_from_anchor(fam, om, z, v, steps, xa, ita, nva):
+    """:func:`_run` with every element starting from the family's anchor (or closed form)."""
+    n = int(np.shape(om)[0])
+    xp = jnp if _v.is_traced(xa) else np
+    return _run(fam, om, z, v, steps, xp.broadcast_to(xa, (n,) + tuple(np.shape(xa))), np.full((n,), _VTOL_ANCHOR),
+                np.full((n,), int(ita)), np.full((n,), int(nva)))
+
+
+@functools.partial(jax.jit, static_argnames=("fam",))
+def _correct_kernel(fam, X0, omega, zeta, vtol):
+    """Newton/LM corrector from per-element seeds X0 [N, m] (ladder interpolation), IFT polish, result."""
+    p = fam.problem
+
+    def one(x0, w, z, v):
+        c = make_context(z, v)
+        x, res, it = lm_solve(lambda y: p.residual(y, jax.lax.stop_gradient(c)), x0, 30)
+        x = _implicit(p, x, c)
+        return _result(p, x, c, w, it, jnp.asarray(1))
+
+    return jax.vmap(one)(X0, omega, zeta, vtol)
+
+
+@functools.partial(jax.jit, static_argnames=("fam",))
+def _ladder_kernel(fam, zl, v, xa, va, ita):
+    """Sequential continuation along the ladder zl (node k from node k - 1), one scan; returns results."""
+    p = fam.problem
+    if fam.seeding == "closed":
+        x0, c0 = _closed_anchor(fam, v), make_context(0.0, v)
+    else:
+        x0, c0 = xa, make_context(0.0, va)
+    # first node: from the anchor (zeta = 0, vtol of the anchor) to (zl[0], v)
+    steps0 = jnp.maximum(1, jnp.ceil(jnp.abs(v - va) / _DVTOL - 1e-9)).astype(int) if fam.seeding != "closed" else 1
+    x1, it1 = _continue(p, x0, c0, make_context(zl[0], v), steps0, 30)
+
+    def step(carry, zz):
+        x, zprev = carry
+        xn, it = _continue(p, x, make_context(zprev, v), make_context(zz, v), 1, 30)
+        return (xn, zz), (xn, it)
+
+    _, (X, its) = jax.lax.scan(step, (x1, zl[0]), zl[1:])
+    X = jnp.concatenate([x1[None], X])
+    its = jnp.concatenate([jnp.atleast_1d(it1), its])
+    return jax.vmap(lambda x, z, it: _result(p, x, make_context(z, v), jnp.asarray(1.0), ita + it,
+                                             jnp.asarray(1)))(X, zl, its)
+
+
+#: Ladder spacing in zeta and the batch size from which solve_batch uses the ladder.
+_LADDER_DZ = 0.02
+_LADDER_MIN = 32
+
+
+def _pack_np(p, res):
+    """Normalised decision vectors [N, m] of a batched result solved at omega = 1 (NumPy, vectorised)."""
+    parts = []
+    if p.amplitudes is None:
+        parts.append(np.asarray(res.amplitudes))
+    t = np.asarray(res.times) / (2 * np.pi)
+    parts.append(t[:, 1:] if p.first_at_zero else t)
+    parts.append(np.asarray(res.frequencies).reshape(t.shape[0], -1))
+    return np.concatenate(parts, axis=1)
+
+
+def _ladder(fam, om, z, v, xa, ita, nva):
+    """Shared-vtol batches: sequential continuation along a coarse zeta ladder, cubic interpolation of
+    its roots as seeds, one vmapped Newton correction; lanes that fail fall back to per-element
+    continuation."""
+    zn = np.asarray(z)
+    zmax = float(zn.max())
+    L = max(4, int(math.ceil(zmax / _LADDER_DZ - 1e-9)) + 1)
+    L = _bucket(L)
+    zl = np.linspace(0.0, zmax, L)
+    vl = np.full(L, float(np.asarray(v)[0]))
+    lad = _ladder_kernel(fam, jnp.asarray(zl), jnp.asarray(vl[0]), xa, jnp.asarray(_VTOL_ANCHOR), ita)
+    okl = np.asarray(lad.converged)
+    K = L if okl.all() else int(np.argmin(okl))  # converged prefix of the ladder (the branch may end)
+    if K < 4:
+        return None
+    z_end = zl[K] if K < L else np.inf  # the first ladder node whose own continuation failed
+    Xl = _pack_np(fam.problem, lad)[:K]
+    zl = zl[:K]
+    # cubic Lagrange interpolation on the 4 nearest ladder nodes (targets beyond the prefix extrapolate
+    # and are caught by the corrector's convergence check)
+    h = zl[1] - zl[0]
+    j0 = np.clip(np.floor(zn / h).astype(int) - 1, 0, K - 4)
+    idx = j0[:, None] + np.arange(4)[None, :]
+    nodes = zl[idx]
+    w = np.ones((zn.size, 4))
+    for a in range(4):
+        for b in range(4):
+            if a != b:
+                w[:, a] *= (zn - nodes[:, b]) / (nodes[:, a] - nodes[:, b])
+    X0 = np.einsum("na,nam->nm", w, Xl[idx])
+    n = zn.size
+    m = _bucket(n)  # pad so that batches of similar size share one compiled corrector
+    pad = lambda a: np.concatenate([a, np.repeat(a[-1:], m - n, axis=0)])  # noqa: E731
+    res = _correct_kernel(fam, pad(X0), pad(np.asarray(om)), pad(zn), pad(np.asarray(v)))
+    res = jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a)[:n]), res)
+    # lanes that failed the correction retry their own continuation, except those at or beyond the
+    # ladder's failed node (their path is the one that already failed there)
+    bad = ~np.asarray(res.converged) & (zn < z_end)
+    if bad.any():
+        ib = np.flatnonzero(bad)
+        om, z, v = np.asarray(om), np.asarray(z), np.asarray(v)
+        sub = _run_from_anchor(fam, om[ib], z[ib], v[ib], _steps(fam, z[ib], v[ib], None), xa, ita, nva)
+
+        def put(a, b):
+            a = np.array(a)
+            a[ib] = np.asarray(b)
+            return jnp.asarray(a)
+
+        res = jax.tree_util.tree_map(put, res, sub)
+    return res
+
+
+def _steps(fam, zetas, vtols, steps):
+    """Nominal continuation steps per element: max(ceil(zeta / 0.05), ceil(|vtol - 0.05| / 0.01)), at least 1."""
+    if steps is not None:
+        return np.full(np.shape(zetas), _v.check_count("steps", steps), dtype=np.int64)
+    traced = _v.is_traced(zetas) or _v.is_traced(vtols)
+    xp = jnp if traced else np
+    z = jax.lax.stop_gradient(zetas) if traced else np.asarray(zetas)
+    v = jax.lax.stop_gradient(vtols) if traced else np.asarray(vtols)
+    k = xp.ceil(z / _DZETA - 1e-9)
+    if fam.seeding != "closed":
+        k = xp.maximum(k, xp.ceil(xp.abs(v - _VTOL_ANCHOR) / _DVTOL - 1e-9))
+    return xp.maximum(1, k).astype(xp.int64)
+
+
+def _bucket(n):
+    """Batch sizes are padded to 1, 2, 4, 8, 16, 32 or a multiple of 32 (fewer recompilations)."""
+    if n <= 32:
+        return 1 << max(0, (n - 1).bit_length())
+    return -(-n // 32) * 32
+
+
+def _report(res, name, on_fail):
+    _v.check_choice("on_fail", on_fail, ("raise", "warn", "ignore"))
+    if on_fail == "ignore" or _v.is_traced(res.residual):
+        return res
+    conv = np.asarray(res.converged)
+    if conv.all():
+        return res
+    bad = int((~conv).sum())
+    worst = float(np.nanmax(np.where(conv, -np.inf, np.asarray(res.residual))))
+    msg = (f"jshape.design.solve({name!r}): {bad} of {conv.size} solve(s) did not converge "
+           f"(worst residual {worst:.3g}, tolerance {TOL:g}, or a structural constraint failed)")
+    if on_fail == "raise":
+        raise RuntimeError(msg)
+    warnings.warn(msg, RuntimeWarning, stacklevel=3)
+    return res
+
+
+def _check_inputs(fam, omega, zetas, vtols, max_duration):
+    _v.check_positive("omega", omega)
+    _v.check_zeta(zetas, "zeta")
+    _v.check_vtol(vtols)
+    if max_duration is not None:
+        _v.check_positive("max_duration", max_duration)
+        if fam.positive:
+            check_feasible(dataclasses.replace(fam.problem, constraints=fam.problem.constraints + (
+                C.DurationBounds(hi=float(np.max(np.asarray(max_duration)))),)), zetas)
+
+
+def solve_batch(name, omega, zetas, vtols=0.05, *, steps=None, on_fail="raise", max_duration=None, ladder=True):
+    """Solve the named family at every (omega, zeta, vtol) of the broadcast inputs (one vmapped kernel).
+
+    ``zetas`` and ``vtols`` (and ``omega``) broadcast to a common 1-D batch;
+    returns a :class:`~jshape.design.SolveResult` with that leading axis.
+    ``on_fail``: "raise" (default) a RuntimeError, "warn", or "ignore" when any
+    element did not converge.  ``max_duration`` (seconds, optional): a ValueError
+    before solving if no positive shaper with zero vibration can be that short
+    (half a damped period), and elements longer than it are flagged not converged.
+    ``steps``: nominal continuation steps (default ceil(zeta / 0.05) per element; the step adapts).
+    ``ladder``: for batches of >= 32 elements sharing one vtol, solve a coarse zeta ladder (spacing
+    0.02) by continuation, seed every element by cubic interpolation of the ladder's roots and correct
+    all of them in one vmapped Newton pass (elements that fail there fall back to their own
+    continuation path); ``ladder=False`` always uses per-element continuation.
+    """
+    fam = FAMILIES[_canonical(name)]
+    _check_inputs(fam, omega, zetas, vtols, None)
+    concrete = not any(_v.is_traced(a) for a in (omega, zetas, vtols))
+    xp = np if concrete else jnp
+    om, z, v = (a.reshape(-1) for a in xp.broadcast_arrays(
+        *(xp.atleast_1d(xp.asarray(a, dtype=float)) for a in (omega, zetas, vtols))))
+    n = om.shape[0]
+    if max_duration is not None:
+        _v.check_positive("max_duration", max_duration)
+        if fam.positive and not _v.is_traced(z):
+            Td = np.min(2 * np.pi / (np.asarray(om) * np.sqrt(1 - np.asarray(z) ** 2)))
+            if float(max_duration) < 0.5 * Td * (1 - 1e-12):
+                raise ValueError(
+                    f"max_duration={float(max_duration):g} is invalid for the positive family {fam.name!r}: "
+                    f"allowed range is >= half the damped period, {0.5 * Td:.6g} s")
+    if fam.seeding == "closed":
+        xa, ita, nva = np.zeros((fam.problem.n_unknowns,)), 0, 1
+    else:
+        xa, ita, nva = anchor(fam)
+    res = None
+    if ladder and concrete and steps is None and n >= _LADDER_MIN and np.unique(np.asarray(v)).size == 1:
+        res = _ladder(fam, om, z, v, xa, ita, nva)
+    if res is None:
+        res = _run_from_anchor(fam, om, z, v, _steps(fam, z, v, steps), xa, ita, nva)
+    if max_duration is not None:
+        res = dataclasses.replace(res, converged=res.converged & (res.shaper.duration <= max_duration))
+    return _report(res, fam.name, on_fail)
+
+
+def solve(name, omega, zeta=0.0, vtol=0.05, *, steps=None, on_fail="raise", max_duration=None):
+    """Solve the named family at one (omega, zeta, vtol); see :func:`solve_batch` and the module doc.
+
+    Differentiable in ``zeta``, ``vtol`` and ``omega`` (implicit derivatives):
+    ``jax.jacfwd(lambda z: solve("ei", 1.0, z).times)(0.1)``.
+    """
+    res = solve_batch(name, omega, zeta, vtol, steps=steps, on_fail=on_fail, max_duration=max_duration)
+    return jax.tree_util.tree_map(lambda a: a[0], res)
+
+
+def constraint_set(name):
+    """The :class:`Problem` (constraints, parameterisation) behind a named family.
+
+    ``name`` is one of :data:`FAMILIES` (case-insensitive, "_" or "-").  The exact
+    constraint set of every name is listed in this module's docstring ("Exact
+    constraint set behind each name"); the returned Problem carries it as data:
+    ``constraints`` (a :class:`~jshape.design.constraints.Features` block of
+    zero / hump / value features, then UnitSum, Positive, Ordered, FreqOrder,
+    BandBetween as applicable), ``amplitudes`` (None or the fixed PS/UM values),
+    ``n_free`` (free zero/hump frequencies) and ``square`` (always True for the
+    named families).  Example: ``constraint_set("ps-zv").amplitudes == (1, -2, 2)``.
+    """
+    return FAMILIES[_canonical(name)].problem

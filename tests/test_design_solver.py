@@ -1,0 +1,276 @@
+"""Design solver (issue 3): closed forms recovered, constraints met, implicit gradients, bad input.
+
+Every expected value is independent of jshape: closed forms written here in
+NumPy (eq. 2.11-2.16, 2.19-2.22), an independent NumPy evaluation of eq. 2.6,
+or finite differences of the solver itself (gradients).  Batches use 8
+elements so that the compiled kernels are shared between tests.
+"""
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+import jax
+import jshape
+from jshape.design import constraints as C
+from jshape.design import recipes as R
+from jshape.design import solver as S
+from jshape.design import solve, solve_batch, solve_problem, Problem, FAMILIES
+
+OMEGA = 2.0  # rad/s: times in seconds are s * pi
+T0 = 2 * np.pi / OMEGA
+RNG = np.random.default_rng(20240603)
+
+
+# ----------------------------------------------------------------------------- independent NumPy eq. 2.6
+def cs_np(A, t, omega, zeta, r=1.0, order=0):
+    """C, S of eq. 2.7 (times t^order for the frequency derivatives), scaled by exp(-zeta w t_n) / t_n^order."""
+    w = r * omega
+    wd = w * math.sqrt(1 - zeta**2)
+    tn = np.max(t)
+    e = A * np.exp(zeta * w * (t - tn)) * (t / tn) ** order
+    return np.sum(e * np.cos(wd * t)), np.sum(e * np.sin(wd * t))
+
+
+def v_np(A, t, omega, zeta, r=1.0):
+    """Percentage residual vibration V of eq. 2.6 at actual frequency r * omega."""
+    c, s = cs_np(A, t, omega, zeta, r)
+    return math.hypot(c, s) / abs(np.sum(A))
+
+
+def closed_zv_np(zeta, k):
+    """eq. 2.11, 2.13-2.15: (k+1)-fold ZV, amplitudes C(n,i) K^i / (1+K)^n at i T_d / 2."""
+    n = k + 1
+    K = math.exp(-zeta * math.pi / math.sqrt(1 - zeta**2))
+    A = np.array([math.comb(n, i) * K**i for i in range(n + 1)]) / (1 + K) ** n
+    Td = 2 * np.pi / (OMEGA * math.sqrt(1 - zeta**2))
+    return A, np.arange(n + 1) * Td / 2
+
+
+def closed_ei_np(h, V):
+    """Undamped EI (eq. 2.16, middle amplitude (1-V)/2 so that the sum is 1), 2H-EI (2.19-2.20), 3H-EI (2.21-2.22)."""
+    if h == 1:
+        return np.array([(1 + V) / 4, (1 - V) / 2, (1 + V) / 4]), np.array([0, 0.5, 1]) * T0
+    if h == 2:
+        X = (V**2 * (math.sqrt(1 - V**2) + 1)) ** (1 / 3)
+        a1 = (3 * X**2 + 2 * X + 3 * V**2) / (16 * X)
+        return np.array([a1, 0.5 - a1, 0.5 - a1, a1]), np.array([0, 0.5, 1, 1.5]) * T0
+    a1 = (1 + 3 * V + 2 * math.sqrt(2 * V * (V + 1))) / 16
+    a2 = (1 - V) / 4
+    return np.array([a1, a2, 1 - 2 * (a1 + a2), a2, a1]), np.array([0, 0.5, 1, 1.5, 2]) * T0
+
+
+def _zetas(hi=0.3):
+    return np.concatenate([[0.0, hi], RNG.uniform(0, hi, 6)])
+
+
+# ----------------------------------------------------------------------------- closed forms
+@pytest.mark.parametrize("k,name", [(0, "zv"), (1, "zvd"), (2, "zvdd"), (3, "zvddd")])
+def test_zv_family_recovers_closed_form_at_any_zeta(k, name):
+    z = np.concatenate([[0.0, 0.85], RNG.uniform(0, 0.6, 6)])
+    res = solve_batch(name, OMEGA, z, 0.05)
+    assert np.all(np.asarray(res.converged))
+    assert np.max(np.asarray(res.residual)) <= 1e-10
+    for i, zi in enumerate(z):
+        A, t = closed_zv_np(zi, k)
+        np.testing.assert_allclose(np.asarray(res.amplitudes[i]), A, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(np.asarray(res.times[i]) / T0, t / T0, rtol=0, atol=1e-10)
+
+
+@pytest.mark.parametrize("h,name", [(1, "ei"), (2, "ei2h"), (3, "ei3h")])
+def test_undamped_ei_family_recovers_closed_form_at_any_vtol(h, name):
+    vt = np.concatenate([[0.01, 0.2], RNG.uniform(0.01, 0.2, 6)])
+    res = solve_batch(name, OMEGA, 0.0, vt)
+    assert np.all(np.asarray(res.converged))
+    for i, v in enumerate(vt):
+        A, t = closed_ei_np(h, v)
+        np.testing.assert_allclose(np.asarray(res.amplitudes[i]), A, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(np.asarray(res.times[i]) / T0, t / T0, rtol=0, atol=1e-10)
+
+
+def test_damped_ei_satisfies_its_constraint_set_in_numpy():
+    """Damped EI: V(1) = vtol with zero slope, zeros at the two free frequencies, sum 1, positive, min duration."""
+    z = _zetas(0.3)
+    vt = RNG.uniform(0.02, 0.12, z.size)
+    res = solve_batch("ei", OMEGA, z, vt)
+    for i in range(z.size):
+        A, t = np.asarray(res.amplitudes[i]), np.asarray(res.times[i])
+        f = np.asarray(res.frequencies[i])
+        assert abs(np.sum(A) - 1) <= 1e-12 and np.all(A > 0)
+        assert abs(v_np(A, t, OMEGA, z[i]) - vt[i]) <= 1e-10
+        hstep = 1e-5
+        slope = (v_np(A, t, OMEGA, z[i], 1 + hstep) - v_np(A, t, OMEGA, z[i], 1 - hstep)) / (2 * hstep)
+        assert abs(slope) <= 1e-7
+        assert f[0] < 1 < f[1]
+        for r in f:
+            assert v_np(A, t, OMEGA, z[i], r) <= 1e-10
+        grid = np.linspace(f[0], f[1], 801)
+        assert max(v_np(A, t, OMEGA, z[i], r) for r in grid) <= vt[i] * (1 + 1e-7)
+
+
+# ----------------------------------------------------------------------------- negative shapers
+# PS and UM rules, zero-derivative and one/two-hump EI sets; um-ei starts from um-zvd's anchor, so the set
+# compiles 5 kernels (ps-zv, um-zvd, um-ei, um-zvdd for um-ei2h's anchor, um-ei2h)
+NEG = [("ps-zv", 0, 0, 2.0), ("um-zvd", 1, 0, 1.0), ("um-ei", 0, 1, 1.0), ("um-ei2h", 0, 2, 1.0)]
+
+
+@pytest.mark.parametrize("name,order,humps,mag", NEG)
+def test_negative_shapers_meet_constraints_at_random_zeta_and_vtol(name, order, humps, mag):
+    z = _zetas(0.3)
+    vt = RNG.uniform(0.02, 0.1, z.size)
+    res = solve_batch(name, OMEGA, z, vt)
+    assert np.all(np.asarray(res.converged))
+    assert np.max(np.asarray(res.residual)) <= 1e-10
+    for i in range(z.size):
+        A, t = np.asarray(res.amplitudes[i]), np.asarray(res.times[i])
+        n = A.size
+        np.testing.assert_array_equal(A, [1.0] + [(-1.0) ** j * mag for j in range(1, n)])
+        assert t[0] == 0 and np.all(np.diff(t) > 0)
+        if humps == 0:
+            for k in range(order + 1):
+                c, s = cs_np(A, t, OMEGA, z[i], 1.0, k)
+                assert math.hypot(c, s) <= 1e-10
+            continue
+        f = np.asarray(res.frequencies[i])
+        model = v_np(A, t, OMEGA, z[i])
+        assert abs(model - (vt[i] if humps % 2 else 0.0)) <= 1e-10
+        for r in f:
+            v = v_np(A, t, OMEGA, z[i], r)
+            assert v <= 1e-10 or abs(v - vt[i]) <= 1e-10  # a zero or a hump
+        grid = np.linspace(f[0], f[-1], 801)
+        assert max(v_np(A, t, OMEGA, z[i], r) for r in grid) <= vt[i] * (1 + 1e-7)
+
+
+def test_negative_zv_is_shorter_than_positive_and_matches_undamped_closed_form():
+    """PS-ZV undamped: 1 - 2 e^{ia} + 2 e^{ib} = 0 gives cos a = 1/4 (derived in the errata note);
+    UM-ZV: 1 - e^{ia} + e^{2ia} = 0 gives a = pi/3."""
+    ps = solve_batch("ps-zv", OMEGA, np.zeros(8), 0.05)
+    a = math.acos(0.25)
+    b = math.atan2(2 * math.sin(a), 2 * math.cos(a) - 1)
+    np.testing.assert_allclose(np.asarray(ps.times[0]) / T0, [0, a / (2 * np.pi), b / (2 * np.pi)], atol=1e-10)
+    um = solve_batch("um-zvd", OMEGA, np.zeros(8), 0.05)
+    assert float(um.shaper.duration[0]) < T0  # positive ZVD lasts one period
+
+
+# ----------------------------------------------------------------------------- implicit gradients
+def _decision(p, r):
+    """Normalised decision vectors (amplitudes if free, t_2..t_n / T0, free frequencies) of a batch at omega = 1."""
+    parts = [] if p.amplitudes is not None else [np.asarray(r.amplitudes)]
+    parts += [np.asarray(r.times)[:, 1:] / (2 * np.pi), np.asarray(r.frequencies)]
+    return np.concatenate(parts, axis=1)
+
+
+def test_implicit_gradients_match_finite_differences_ei():
+    """d(amplitudes, times, zero/hump frequencies)/dzeta and /dvtol of a solved EI shaper (IFT, custom_root)
+    vs central differences of solved shapers (one batch of 8 solves)."""
+    p = FAMILIES["ei"].problem
+    z0, v0, h = 0.12, 0.07, 1e-5
+    zz = np.array([z0, z0 + h, z0 - h, z0, z0, z0, z0, z0])
+    vv = np.array([v0, v0, v0, v0 + h, v0 - h, v0, v0, v0])
+    X = _decision(p, solve_batch("ei", 1.0, zz, vv))
+    jac = jax.jit(jax.jacfwd(lambda z, v: S._implicit(p, jax.numpy.asarray(X[0]), S.make_context(z, v)),
+                             argnums=(0, 1)))
+    gz, gv = jac(z0, v0)
+    np.testing.assert_allclose(np.asarray(gz), (X[1] - X[2]) / (2 * h), rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(np.asarray(gv), (X[3] - X[4]) / (2 * h), rtol=1e-6, atol=1e-8)
+    assert np.max(np.abs(gz)) > 1e-2 and np.max(np.abs(gv)) > 1e-2  # not trivially zero
+
+
+def test_public_solve_is_differentiable_zv_closed_form():
+    """jax.jacfwd through jshape.design.solve: d(times, amplitudes)/dzeta of ZV against central differences
+    of the closed form eq. 2.11 written in NumPy."""
+    z0, h = 0.2, 1e-6
+
+    def f(z):
+        r = solve("zv", OMEGA, z)
+        return jax.numpy.concatenate([r.times, r.amplitudes])
+
+    g = np.asarray(jax.jacfwd(f)(z0))
+    fd = (np.concatenate(closed_zv_np(z0 + h, 0)[::-1]) - np.concatenate(closed_zv_np(z0 - h, 0)[::-1])) / (2 * h)
+    np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-8)
+    assert np.max(np.abs(g)) > 0.1
+
+
+def test_implicit_gradient_negative_shaper_matches_finite_differences():
+    """IFT step (custom_root) at a solved um-zvd root vs central differences of solved roots (one batch)."""
+    p = FAMILIES["um-zvd"].problem
+    z0, h = 0.2, 1e-5
+    r = solve_batch("um-zvd", 1.0, np.array([z0, z0 + h, z0 - h, z0, z0, z0, z0, z0]), 0.05)
+    x = np.concatenate([np.zeros((8, 0)), np.asarray(r.times)[:, 1:] / (2 * np.pi)], axis=1)
+    g = jax.jit(jax.jacfwd(lambda z: S._implicit(p, jax.numpy.asarray(x[0]), S.make_context(z, 0.05))))(z0)
+    np.testing.assert_allclose(np.asarray(g), (x[1] - x[2]) / (2 * h), rtol=1e-6, atol=1e-8)
+    assert np.max(np.abs(g)) > 1e-2
+
+
+# ----------------------------------------------------------------------------- general entry
+def test_general_problem_specified_insensitivity_band():
+    """User-composed non-square problem: V <= 5 % on [0.8, 1.2], sum 1, positive, minimum duration (optax path)."""
+    p = Problem(4, (C.UnitSum(), C.Band(0.8, 1.2, 25), C.Positive(), C.Ordered()), name="band")
+    assert not p.square
+    r = solve_problem(p, OMEGA, 0.0, 0.05, n_seeds=4, outer=20)
+    assert bool(r.converged) and float(r.residual) <= 1e-10
+    A, t = np.asarray(r.amplitudes), np.asarray(r.times)
+    assert abs(A.sum() - 1) <= 1e-10 and np.all(A >= -1e-10)
+    assert max(v_np(A, t, OMEGA, 0.0, rr) for rr in np.linspace(0.8, 1.2, 25)) <= 0.05 + 1e-9
+    # a positive shaper with V(1) <= 5 % must last > T/2 (ZV has V = 0 only at exactly T/2 and a narrow band)
+    assert 0.5 * T0 < t[-1] < 1.5 * T0
+
+
+def test_general_square_problem_two_modes():
+    """Zero vibration at two modes (omega and 2.7 omega, zeta 0.02 and 0.05) with 3 free impulses."""
+    p = Problem(3, (C.ZeroVibration(mode=0), C.ZeroVibration(mode=1), C.UnitSum(), C.Positive(), C.Ordered()),
+                name="two-mode")
+    assert p.square
+    r = solve_problem(p, OMEGA, [0.02, 0.05], ratio=[1.0, 2.7], n_seeds=32)
+    assert bool(r.converged)
+    A, t = np.asarray(r.amplitudes), np.asarray(r.times)
+    assert v_np(A, t, OMEGA, 0.02) <= 1e-10
+    assert v_np(A, t, 2.7 * OMEGA, 0.05) <= 1e-10
+
+
+# ----------------------------------------------------------------------------- bad input and failures
+def test_bad_input_raises_before_solving():
+    with pytest.raises(ValueError, match="n=1"):
+        Problem(1, (C.ZeroVibration(), C.UnitSum()))
+    with pytest.raises(ValueError, match="n="):
+        Problem(-1, (C.UnitSum(),))
+    with pytest.raises(ValueError, match="overdetermined"):
+        Problem(2, C.zero_derivatives(1) + (C.UnitSum(),))
+    with pytest.raises(ValueError, match="vtol"):
+        solve("ei", OMEGA, 0.0, 1.0)
+    with pytest.raises(ValueError, match="vtol"):
+        solve("ei", OMEGA, 0.0, 0.0)
+    with pytest.raises(ValueError, match="zeta"):
+        solve("zv", OMEGA, 1.0)
+    with pytest.raises(ValueError, match="omega"):
+        solve("zv", -1.0)
+    with pytest.raises(ValueError, match="name"):
+        solve("zz", OMEGA)
+    with pytest.raises(ValueError, match="max_duration"):
+        solve("zvd", OMEGA, 0.1, max_duration=0.4 * T0)  # below half a damped period
+    with pytest.raises(ValueError, match="max_duration"):
+        solve_problem(Problem(3, (C.ZeroVibration(), C.UnitSum(), C.Positive(), C.DurationBounds(hi=0.3)),
+                              name="short"), OMEGA)
+
+
+def test_non_convergence_is_reported_with_residual():
+    """3H-EI beyond its branch (zeta = 0.3 at 5 %: the top zero escapes to high frequency, docs)."""
+    z = np.array([0.0, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    with pytest.raises(RuntimeError, match="residual"):
+        solve_batch("ei3h", OMEGA, z, 0.05)
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        res = solve_batch("ei3h", OMEGA, z, 0.05, on_fail="warn")
+    assert any("did not converge" in str(x.message) for x in w)
+    conv = np.asarray(res.converged)
+    assert conv[0] and not conv[1] and float(res.residual[1]) > 1e-10
+
+
+def test_families_cover_the_issue_names_and_are_square():
+    names = ["zv", "zvd", "zvdd", "zvddd", "ei", "ei2h", "ei3h", "ps-zv", "um-zv", "ps-zvd", "um-zvd", "ps-ei",
+             "um-ei", "ps-ei2h", "um-ei2h", "ps-ei3h", "um-ei3h"]
+    for n in names:
+        p = FAMILIES[n].problem
+        assert p.square, n
+    assert R.constraint_set("PS_ZV").amplitudes == (1.0, -2.0, 2.0)
