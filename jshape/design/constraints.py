@@ -156,26 +156,6 @@ def _ratio_vector(d, items):
     return fixed.at[np.asarray(free)].set(d.freqs[src])
 
 
-def scaled_transform(d, mu, order=0):
-    """exp(-Re(mu) s_n) sum_j A_j (s_j/s_n)^order exp(mu s_j): eq. 2.7 (order 0) and its
-    frequency derivatives (eq. 2.12 and repeated), scaled so every term is bounded by |A_j|."""
-    sn = jnp.max(d.times)
-    w = d.amplitudes * jnp.exp(mu * (d.times - sn))
-    if order:
-        w = w * (d.times / jnp.where(sn > 0, sn, 1.0)) ** order
-    return jnp.sum(w)
-
-
-def raw_vibration(d, ctx, r, mode=0):
-    """W(r) = exp(-Re mu s_n) |P(mu)| (eq. 2.6 times |sum A|) at frequency ratio r of ``mode``."""
-    return jnp.abs(scaled_transform(d, _mu(ctx, mode, r)))
-
-
-def vibration(d, ctx, r, mode=0):
-    """Percentage residual vibration V(r) of eq. 2.6 (a fraction)."""
-    return raw_vibration(d, ctx, r, mode) / jnp.abs(jnp.sum(d.amplitudes))
-
-
 @_frozen
 class Features:
     """Several vibration features evaluated in one vectorised pass (the named families use it).

@@ -1,0 +1,1093 @@
+"""Insensitivity-duration fronts with certified upper bounds (issue 3, layer 4).
+
+For a shaper family -- positive (eq. 2.8, 2.10), partial-sum (PS, eq. 2.25) or
+unity-magnitude (UM, eq. 2.27) -- and each duration D (in damped periods
+T_d), :func:`pareto_front` finds the shaper of duration <= D with the largest
+insensitivity (section 2.4.3.1; ``kind`` "symmetric" or "contiguous" as in
+:func:`jshape.insensitivity`) and an upper bound that *no* shaper of the family
+can beat.
+
+The bound (docs/results/pareto.md has the full argument)
+--------------------------------------------------------
+Write s(t) for the partial sum of the amplitudes up to time t (s = 0 before
+the first impulse, s = 1 after the last).  The families are convex sets of s:
+positive -- s non-decreasing; PS -- |s| <= 1; the convex hull of all UM
+shapers -- 0 <= s <= 1.  The transform P(lam) = int e^{lam t} ds(t) is linear
+in s, so "V <= vtol at the sample frequencies r_1..r_K of a band" is a convex
+(second-order-cone) condition, and its Lagrange dual gives certificates: complex
+weights w_k with sum |w_k| = 1 such that
+
+    value(w) = min over the family of Re sum_k w_k e^{-Re(lam_k) D} P(lam_k)
+
+exceeds vtol.  ``value(w)`` has a closed form in psi(t) = Re sum_k w_k
+e^{lam_k (t - D)} (min psi, psi(D) - TV(psi), psi(D) - PV(psi)) that
+:func:`certificate_value` bounds rigorously in NumPy, over *continuous* time:
+the certificate covers every shaper with any number of impulses at any times
+in a span <= D, not just shapers on the LP's time grid.  The LP (SciPy's
+HiGHS, an optional dependency) only *finds* candidate weights; nothing it
+returns is trusted without that re-evaluation.
+
+Sampling the band is a relaxation (fewer constraints), so a certificate for
+samples inside [lo, hi] proves that no shaper keeps V <= vtol on all of
+[lo, hi].  Bisection on h gives the symmetric bound; for the contiguous kind
+every band [a, a + w] containing r = 1 must be excluded, which a sweep of
+certificates over the offset a does (each certificate covers every window that
+contains its support).
+
+Units: durations and the returned shapers' times are in T_d (the mode with
+omega = 2 pi / sqrt(1 - zeta^2)); :meth:`Front.shaper` rescales to a mode.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+import warnings
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from ..types import Shaper, pytree_dataclass
+from ..vibration import pole
+from ..insensitivity import _insensitivity, _band_edges as _band_edges_kernel
+from .. import validation as _v
+
+_MAX_IMPULSES = 15
+
+__all__ = ["pareto_front", "Front", "Certificate", "certificate_value", "certify_band", "insensitivity_bound",
+           "band_samples", "FAMILIES", "KINDS", "DEFAULT_DURATIONS"]
+
+# ============================================================================ units and families
+FAMILIES = ("positive", "ps", "um")
+KINDS = ("symmetric", "contiguous")
+#: Durations of the issue's fronts: 0.30 to 2.50 damped periods in steps of 0.05.
+DEFAULT_DURATIONS = tuple(round(0.30 + 0.05 * i, 10) for i in range(45))
+#: Impulse counts the gradient optimiser tries by default (positive: any n <= 9; UM: odd n).
+DEFAULT_COUNTS = {"positive": (2, 3, 4, 5, 6, 7, 8, 9), "ps": (3, 4, 5, 6, 7, 8, 9), "um": (3, 5, 7, 9)}
+_HUMP_TOL = 1e-6          # the same touching-hump tolerance as jshape.insensitivity
+_FLOAT_MARGIN = 1e-9      # subtracted from every certificate value (rounding in float64; see certificate_value)
+_BOX = {"ps": (-1.0, 1.0), "um": (0.0, 1.0)}
+
+
+def _omega(zeta):
+    """Modelled natural frequency for which the damped period is 1 (durations are in T_d)."""
+    return 2.0 * np.pi / np.sqrt(1.0 - zeta**2)
+
+
+def _poles_np(r, zeta):
+    w = _omega(zeta) * np.asarray(r, dtype=float)
+    return zeta * w + 1j * w * np.sqrt(1.0 - zeta**2)
+
+
+# ============================================================================ certificates
+@dataclasses.dataclass(frozen=True)
+class Certificate:
+    """A dual certificate that no shaper of ``family`` reaches V <= ``value`` at all samples.
+
+    ``weights`` w_k (complex, sum |w_k| = 1) sit on sample frequency ratios
+    ``r`` (actual / modelled frequency).  For every shaper x of the family whose
+    impulse times span at most ``duration`` (in damped periods T_d; any number
+    of impulses) and whose amplitudes sum to 1,
+
+        max_k V(r_k; x) >= max_k |Phat_k(x)| >= Re sum_k w_k Phat_k(x) >= value,
+
+    where V is eq. 2.6 and Phat_k = exp(-Re(lam_k) D) P(lam_k) <= V(r_k) (equal
+    for zeta = 0).  ``value`` is computed by :func:`certificate_value`, which
+    needs no LP solver: anyone can re-check a certificate.  If ``value`` exceeds
+    vtol, no such shaper keeps V <= vtol on any band that contains ``span``.
+    """
+
+    family: str
+    duration: float
+    zeta: float
+    r: np.ndarray
+    weights: np.ndarray
+    value: float
+    lp_value: float = float("nan")
+
+    @functools.cached_property
+    def span(self):
+        """(min, max) of the sample frequencies that carry weight."""
+        sup = self.r[np.abs(self.weights) > 0]
+        if sup.size == 0:
+            return float("nan"), float("nan")
+        return float(sup.min()), float(sup.max())
+
+    def certifies(self, vtol):
+        """True when the certificate proves V > vtol (1 + 1e-6) somewhere on ``span``."""
+        return bool(self.value > vtol * (1.0 + _HUMP_TOL))
+
+
+def _psi(t, lam, wk):
+    """psi(t) = Re sum_k wk_k exp(lam_k t) and its first derivative, on a vector of t."""
+    e = np.exp(np.multiply.outer(t, lam))
+    return (e @ wk).real, (e @ (wk * lam)).real
+
+
+def certificate_value(family, duration, zeta, r, weights, *, cells=1024, refine=64):
+    """Rigorous lower bound of  min_x Re sum_k w_k Phat_k(x)  over the whole family (NumPy only).
+
+    With psi(t) = Re sum_k w_k exp(lam_k (t - D)) on [0, D] (D = ``duration``),
+    Re sum_k w_k Phat_k(x) = sum_j A_j psi(t_j), and the minimum over the family
+    has a closed form (integration by parts, s(t) = partial sum of amplitudes):
+
+    * positive shapers (A_j >= 0, eq. 2.10):   min_t psi(t);
+    * partial-sum shapers (|s| <= 1, eq. 2.25): psi(D) - TV(psi);
+    * unity-magnitude shapers (eq. 2.27, s in {0, 1}; also every s in [0, 1]):
+      psi(D) - PV(psi), PV the positive variation.
+
+    The minimum over t and the variations are bounded rigorously: on each of
+    ``cells`` cells psi is compared with the derivative bounds
+    M_m = sum_k |w_k| |lam_k|^m (valid on [0, D] because exp(Re lam (t - D)) <= 1);
+    cells that cannot be certified monotone (or that may hide the minimum) are
+    split into ``refine`` sub-cells, and what is left is bounded by M_2.  A margin
+    of 1e-9 covers float64 rounding.  The result is a lower bound: it never
+    claims more than is true.
+    """
+    _v.check_choice("family", family, FAMILIES)
+    r = np.asarray(r, dtype=float)
+    weights = np.asarray(weights, dtype=complex)
+    if np.sum(np.abs(weights)) > 1.0 + 1e-12:
+        raise ValueError("weights are invalid: allowed certificates have sum |w_k| <= 1")
+    keep = np.abs(weights) > 0
+    r, weights = r[keep], weights[keep]
+    lam = _poles_np(r, zeta)
+    D = float(duration)
+    wk = weights * np.exp(-lam.real * D)
+    aw = np.abs(weights)
+    M1, M2, M3 = (float(np.sum(aw * np.abs(lam) ** m)) for m in (1, 2, 3))
+    t = np.linspace(0.0, D, cells + 1)
+    eta = D / cells
+    p, dp = _psi(t, lam, wk)
+    if family == "positive":
+        cell_lb = np.minimum(p[:-1], p[1:]) - M2 * eta**2 / 8.0
+        best = float(p.min())
+        flagged = np.nonzero(cell_lb < best)[0]
+        rest = np.delete(cell_lb, flagged)
+        low = float(rest.min()) if rest.size else np.inf
+        if flagged.size:
+            ts = (t[flagged][:, None] + (eta / refine) * np.arange(refine + 1)[None, :]).ravel()
+            ps, _ = _psi(ts, lam, wk)
+            low = min(low, float(ps.min()) - M2 * (eta / refine) ** 2 / 8.0)
+        return low - _FLOAT_MARGIN
+    positive_only = family == "um"
+
+    def variation(pa, pb, fa, fb, h):
+        """Upper bound of the (positive) variation of psi on each cell [a, b] of length h."""
+        mono = (fa * fb > 0) & (np.minimum(np.abs(fa), np.abs(fb)) > M3 * h**2 / 8.0)
+        d = pb - pa
+        exact = np.maximum(d, 0.0) if positive_only else np.abs(d)
+        crude = h * np.minimum(np.abs(fa), np.abs(fb)) + M2 * h**2 / 2.0
+        return exact, crude, mono
+
+    exact, crude, mono = variation(p[:-1], p[1:], dp[:-1], dp[1:], eta)
+    total = float(np.sum(exact[mono]))
+    flagged = np.nonzero(~mono)[0]
+    if flagged.size:
+        ts = (t[flagged][:, None] + (eta / refine) * np.arange(refine + 1)[None, :])
+        ps, dps = _psi(ts.ravel(), lam, wk)
+        ps, dps = ps.reshape(ts.shape), dps.reshape(ts.shape)
+        e2, c2, m2 = variation(ps[:, :-1], ps[:, 1:], dps[:, :-1], dps[:, 1:], eta / refine)
+        total += float(np.sum(np.where(m2, e2, np.maximum(e2, c2))))
+    return float(p[-1]) - total - _FLOAT_MARGIN
+
+
+# ============================================================================ the band LP (optional SciPy)
+def _linprog():
+    try:
+        from scipy.optimize import linprog
+    except ImportError as exc:  # pragma: no cover - exercised only without scipy
+        raise ImportError(
+            "certified bounds need scipy (HiGHS LP): pip install 'jshape[bound]' or scipy>=1.10; "
+            "pass bound=False to pareto_front to skip them"
+        ) from exc
+    return linprog
+
+
+def band_samples(lo, hi, count):
+    """``count`` Chebyshev-Lobatto sample frequencies on [lo, hi] (both edges included)."""
+    if count == 1 or hi <= lo:
+        return np.array([0.5 * (lo + hi)])
+    u = -np.cos(np.pi * np.arange(count) / (count - 1))
+    return 0.5 * (lo + hi) + 0.5 * (hi - lo) * u
+
+
+def _sample_count(lo, hi):
+    return int(np.clip(np.ceil(12 + 24 * (hi - lo)), 12, 40))
+
+
+class _BandLP:
+    """min_x max_k |Phat_k(x)| over family shapers with times on a grid in [0, D] (an LP).
+
+    The modulus is linearised by half-planes Re(exp(-i theta) Phat_k) <= t; the
+    direction set is grown by exchange (the phase of Phat_k at the current
+    solution is added where |Phat_k| exceeds t) until the polygon is exact at
+    the solution.  The time grid is uniform plus the switch/support times that
+    earlier certificates found (column exchange).  Whatever the LP's accuracy,
+    its dual is only a *candidate*: :func:`certificate_value` re-evaluates it
+    exactly over continuous time.
+    """
+
+    def __init__(self, family, duration, zeta, grid=None):
+        self.family, self.D, self.zeta = family, float(duration), float(zeta)
+        m = grid if grid is not None else int(np.clip(np.ceil(30 * self.D), 16, 80))
+        self.base = np.linspace(0.0, self.D, m + 1)
+        self.extra = np.zeros(0)
+        self.dirs = {}        # sample index -> list of extra directions
+        self.n_lp = 0
+        self.lp_time = 0.0
+
+    def _times(self):
+        return np.unique(np.concatenate([self.base, self.extra]))
+
+    def solve(self, lo, hi, count=None, columns=3):
+        """(certificate, LP grid shaper) for the band [lo, hi]; column exchange until they agree."""
+        count = count or _sample_count(lo, hi)
+        r = band_samples(lo, hi, count)
+        for _ in range(columns):
+            cert, primal = self._solve_once(r)
+            self._learn_times(r, cert.weights)
+            if not np.isfinite(cert.value) or cert.lp_value - cert.value <= 2e-4 * cert.lp_value + 1e-7:
+                break
+        return cert, primal
+
+    def _solve_once(self, r, max_rounds=6):
+        linprog = _linprog()
+        count = r.size
+        lam = _poles_np(r, self.zeta)
+        t = self._times()
+        E = np.exp(np.multiply.outer(lam, t) - (lam.real * self.D)[:, None])
+        if self.family == "positive":
+            F, g, nv = E, np.zeros(count, complex), t.size
+            a_eq, b_eq = np.concatenate([np.ones(nv), [0.0]])[None, :], [1.0]
+            bounds = [(0.0, None)] * nv + [(None, None)]
+        else:
+            F, g, nv = E[:, :-1] - E[:, 1:], E[:, -1], t.size - 1
+            a_eq = b_eq = None
+            bounds = [_BOX[self.family]] * nv + [(None, None)]
+        base_dirs = 2 * np.pi * np.arange(4) / 4 + np.pi / 4
+        ks, th = [], []
+        for k in range(count):
+            for d in list(base_dirs) + self.dirs.get((count, k), [])[-3:]:
+                ks.append(k)
+                th.append(d)
+        cost = np.zeros(nv + 1)
+        cost[-1] = 1.0
+        for _ in range(max_rounds):
+            ka, rot = np.asarray(ks), np.exp(-1j * np.asarray(th))
+            a_ub = np.hstack([(rot[:, None] * F[ka]).real, -np.ones((ka.size, 1))])
+            t0 = time.perf_counter()
+            res = linprog(cost, A_ub=a_ub, b_ub=-(rot * g[ka]).real, A_eq=a_eq, b_eq=b_eq,
+                          bounds=bounds, method="highs-ds", options={"presolve": False})
+            self.lp_time += time.perf_counter() - t0
+            self.n_lp += 1
+            if res.status != 0:  # pragma: no cover - HiGHS does not fail on these bounded LPs
+                raise RuntimeError(f"band LP failed: {res.message}")
+            x, tv = res.x[:-1], float(res.fun)
+            P = F @ x + g
+            bad = np.nonzero(np.abs(P) > tv * (1.0 + 1e-3) + 1e-12)[0]
+            y = -res.ineqlin.marginals
+            solved_ks, solved_th = ka, np.asarray(th)
+            if bad.size == 0:
+                break
+            for k in bad:
+                ks.append(int(k))
+                th.append(float(np.angle(P[k])))
+                self.dirs.setdefault((count, int(k)), []).append(float(np.angle(P[k])))
+        w = np.zeros(count, complex)
+        np.add.at(w, solved_ks, np.clip(y, 0.0, None) * np.exp(-1j * solved_th))
+        w[np.abs(w) < 1e-9 * max(np.abs(w).max(), 1e-300)] = 0.0
+        if not np.any(w):  # LP optimum 0: nothing to certify
+            return Certificate(self.family, self.D, self.zeta, r, w, -np.inf, tv), self._primal(t, x)
+        w = w / np.sum(np.abs(w))
+        value = certificate_value(self.family, self.D, self.zeta, r, w)
+        return Certificate(self.family, self.D, self.zeta, r, w, value, tv), self._primal(t, x)
+
+    def _learn_times(self, r, w):
+        """Column exchange: add the minimisers of psi (positive) or its turning points (PS, UM)."""
+        keep = np.abs(w) > 0
+        if not keep.any():
+            return
+        lam = _poles_np(r[keep], self.zeta)
+        wk = w[keep] * np.exp(-lam.real * self.D)
+        t = np.linspace(0.0, self.D, 513)
+        p, dp = _psi(t, lam, wk)
+        if self.family == "positive":
+            i = np.nonzero((p[1:-1] <= p[:-2]) & (p[1:-1] <= p[2:]))[0] + 1
+            new = t[i]
+        else:
+            i = np.nonzero(np.sign(dp[:-1]) != np.sign(dp[1:]))[0]
+            new = t[i] - dp[i] * (t[i + 1] - t[i]) / (dp[i + 1] - dp[i])
+        self.extra = np.unique(np.concatenate([self.extra, new]))[-200:]
+
+    def _primal(self, t, x):
+        """The LP's grid shaper as (amplitudes, times), zero amplitudes dropped."""
+        if self.family == "positive":
+            amps = x
+        else:
+            s = np.concatenate([x, [1.0]])
+            amps = np.diff(np.concatenate([[0.0], s]))
+        keep = np.abs(amps) > 1e-9
+        return amps[keep], t[keep]
+# ============================================================================ certified bounds per duration
+def certify_band(family, duration, lo, hi, zeta=0.0, *, samples=None, grid=None):
+    """A :class:`Certificate` for the band [lo, hi] (frequency ratios) at ``duration`` T_d.
+
+    Solves the band LP (SciPy HiGHS, optional dependency) and re-evaluates its
+    dual exactly.  ``cert.value`` is a rigorous lower bound of
+    min over the family of max_k V(r_k) (samples r_k in [lo, hi]);
+    ``cert.certifies(vtol)`` says whether no shaper of the family with duration
+    <= ``duration`` can keep V <= vtol on [lo, hi].  ``cert.lp_value`` is the
+    LP optimum on the time grid (an upper estimate of the same minimum).
+    """
+    _v.check_choice("family", family, FAMILIES)
+    _v.check_positive("duration", duration)
+    _v.check_zeta(zeta)
+    if not (0.0 < lo <= hi):
+        raise ValueError(f"band=({lo!r}, {hi!r}) is invalid: allowed bands are 0 < lo <= hi")
+    cert, _ = _BandLP(family, duration, zeta, grid).solve(float(lo), float(hi), samples)
+    return cert
+
+
+def _symmetric_bound(lp, vtol, hint_h, max_solves=14, rel_tol=3e-4):
+    """Smallest certified half-width h: no shaper holds V <= vtol on [1 - h, 1 + h].
+
+    Returns (bound on the symmetric insensitivity 2h, its certificate, LP seeds
+    [(amps, times, lo, hi), ...] from uncertified bands whose LP value is <= vtol).
+    """
+    vc = vtol * (1.0 + _HUMP_TOL)
+    seeds = []
+    c0, x0 = lp.solve(1.0, 1.0, count=1)
+    if c0.certifies(vtol):
+        return 0.0, c0, seeds
+    h_unc, f_unc = 0.0, c0.value - vc
+    h_cert, f_cert, cert = None, None, None
+    h = max(float(hint_h), 2e-3) * 1.003
+    n = 1
+    while n < max_solves:
+        h = min(h, 0.999)
+        c, x = lp.solve(1.0 - h, 1.0 + h)
+        n += 1
+        f = c.value - vc
+        if f > 0:
+            h_cert, f_cert, cert = h, f, c
+        else:
+            h_unc, f_unc = h, f
+            if c.lp_value <= vtol:
+                seeds.append((x[0], x[1], 1.0 - h, 1.0 + h))
+        if h_cert is None:
+            h = h * 1.25 + 0.01
+            continue
+        if h_cert - h_unc <= rel_tol * h_cert:
+            break
+        # regula falsi on the certificate value, kept inside the bracket
+        hn = h_unc + (h_cert - h_unc) * (-f_unc) / (f_cert - f_unc)
+        lo_g, hi_g = h_unc + 0.05 * (h_cert - h_unc), h_cert - 0.05 * (h_cert - h_unc)
+        h = float(np.clip(hn * (1.0 + rel_tol / 2) if f <= 0 else hn, lo_g, hi_g))
+    if cert is None:  # pragma: no cover - h -> 1 always certifies (V(0) = 1)
+        return float("inf"), None, seeds
+    return 2.0 * h_cert, cert, seeds
+
+
+def _covered(lp, width, vtol, budget, bank, top=2.0):
+    """Whether every window [a, a + width] with 1 in it (and a + width <= ``top``) is certified infeasible.
+
+    Sweeps a from 1 - width up: the core [a + step, a + width] lies in every
+    window whose left edge is in [a, a + step]; a certificate whose support
+    spans [p, q] covers all left edges in [q - width, p], so the sweep goes on
+    from p.  Certificates are kept in ``bank`` (valid for every width: a wider
+    window covers more), so later sweeps reuse them.  Steps grow after a
+    success and shrink after a failure.  Returns (covered, seeds, LPs used).
+    """
+    a, step, seeds, used = 1.0 - width, 0.35 * width, [], 0
+    last = min(1.0, top - width)
+    while a < last:
+        reach = [c.span[0] for c in bank if c.span[1] - width <= a < c.span[0]]
+        if reach:
+            a = max(reach)
+            continue
+        if used >= budget:
+            return False, seeds, used
+        step = min(step, 0.9 * width)
+        lo, hi = max(a + step, 1e-2), a + width
+        c, x = lp.solve(lo, hi)
+        used += 1
+        if c.certifies(vtol):
+            bank.append(c)
+            step *= 1.6
+        else:
+            if c.lp_value <= vtol:
+                seeds.append((x[0], x[1], lo, hi))
+                if hi - lo >= 0.98 * width:  # the relaxation holds nearly this width: give up early
+                    return False, seeds, used
+            step /= 3.0
+            if step < 2e-4 * width:
+                return False, seeds, used
+    return True, seeds, used
+
+
+def _contiguous_bound(lp, vtol, hint_w, max_solves=300, rel_tol=3e-3, top=2.0, sweep=60):
+    """Smallest certified contiguous width: grow until a covering succeeds, then bisect.
+
+    Returns (bound on the contiguous insensitivity, the certificates that
+    cover it, LP seeds).
+    """
+    seeds, bank = [], []
+    c0, _ = lp.solve(1.0, 1.0, count=1)
+    if c0.certifies(vtol):
+        return 0.0, [c0], seeds
+    used = 1
+    w_fail, w_ok, ok_bank = 0.0, float("inf"), []
+    w = max(float(hint_w), 2e-3) * 1.01
+    while used < max_solves:
+        w = min(w, top - 1e-3)
+        ok, sd, n = _covered(lp, w, vtol, min(sweep, max_solves - used), bank, top)
+        used += n
+        seeds += sd
+        if ok:
+            w_ok = w
+            ok_bank = [c for c in bank]
+        else:
+            w_fail = max(w_fail, w)
+            if w >= top - 1e-3:
+                break
+        if w_ok == float("inf"):
+            widest = max([s[3] - s[2] for s in sd], default=0.0)
+            w = max(1.15 * w, 1.01 * widest)
+            continue
+        if w_ok - w_fail <= rel_tol * w_ok:
+            break
+        w = 0.5 * (w_fail + w_ok) if w_fail > 0 else w_ok / (1.0 + 4 * rel_tol)
+    if w_ok == float("inf"):
+        return float(top), [], seeds  # the window itself bounds jshape's measure
+    needed = [c for c in ok_bank if c.span[0] - c.span[1] + w_ok >= 0]
+    return w_ok, needed, seeds
+
+def insensitivity_bound(family, duration, vtol=0.05, kind="symmetric", zeta=0.0, *, hint=None):
+    """Certified upper bound on the insensitivity of *any* shaper of ``family`` with duration <= D.
+
+    Returns ``(bound, certificates)``.  ``hint`` (an insensitivity believed
+    reachable, e.g. from :func:`pareto_front`) only speeds the search up; the
+    bound does not depend on it being right.  Needs SciPy (HiGHS).
+    """
+    _v.check_choice("family", family, FAMILIES)
+    _v.check_choice("kind", kind, KINDS)
+    _v.check_positive("duration", duration)
+    _v.check_vtol(vtol)
+    _v.check_zeta(zeta)
+    lp = _BandLP(family, float(duration), float(zeta))
+    if kind == "symmetric":
+        b, c, _ = _symmetric_bound(lp, float(vtol), 0.5 * (0.2 if hint is None else float(hint)))
+        return b, (c,)
+    if hint is None:
+        hint, _, _ = _symmetric_bound(lp, float(vtol), 0.1)
+    b, cs, _ = _contiguous_bound(lp, float(vtol), float(hint))
+    return b, tuple(cs)
+
+# ============================================================================ the primal: batched multi-start
+_K_OPT = 48                                   # band samples in the smooth surrogate
+_K_REFINE = 96                                # ... and in the final refinement
+_MU_REFINE = 1e-3                             # starting temperature of the final refinement (ends at 1e-6)
+_DENSE = 257                                  # feasibility check inside the optimiser
+_STEPS = tuple(10.0 ** (-0.5 * np.arange(13)))  # trial steps 1 ... 1e-6 along the L-BFGS direction (no while loops)
+
+
+def _span_fraction(z):
+    """Span / D in (0, 1]: 1.05 sigmoid(z + 2) capped at 1 (0.93 at z = 0; exactly 1 for z >= 1)."""
+    return jnp.minimum(1.0, 1.05 * jax.nn.sigmoid(z + 2.0))
+
+
+def _span_logit(f):
+    """Inverse of :func:`_span_fraction` (a span of exactly D maps into the capped region)."""
+    if f >= 1.0 - 1e-12:
+        return 1.5
+    u = min(max(f / 1.05, 1e-9), 1.0 / 1.05)
+    return float(np.log(u / (1.0 - u)) - 2.0)
+
+
+def _build(family, theta, n_act, D):
+    """Shaper from unconstrained parameters; impulses j >= n_act are switched off (A = 0, t = 0).
+
+    Times: t_0 = 0 and increments D f softmax(z_t), f = :func:`_span_fraction`
+    of the last logit (so the duration is <= D, and equal to D at finite z).  Amplitudes: positive -- softmax(z_a)
+    (A >= 0, sum 1, eq. 2.8 and 2.10); PS -- partial sums tanh(z_a), the last one
+    1 (|partial sums| <= 1, eq. 2.25); UM -- +-1 alternating (eq. 2.27).
+    """
+    zt, za, _ = theta
+    n = zt.shape[-1]
+    j = jnp.arange(n)
+    act = j < n_act
+    # increments 1..n_act-1 use logits zt[0..n_act-2]; zt[n-1] sets the span fraction, which reaches 1 (the
+    # duration exactly D) at a finite logit, so shapers whose last impulse sits at D are reachable
+    inc_mask = j < n_act - 1
+    w = jax.nn.softmax(jnp.where(inc_mask, zt, -jnp.inf))
+    inc = jnp.where(inc_mask, D * _span_fraction(zt[n - 1]) * w, 0.0)
+    times = jnp.concatenate([jnp.zeros(1), jnp.cumsum(inc)[:-1]])
+    times = jnp.where(act, times, 0.0)
+    if family == "positive":
+        amps = jax.nn.softmax(jnp.where(act, za, -jnp.inf))
+    elif family == "ps":
+        s = jnp.where(j < n_act - 1, jnp.tanh(za), jnp.where(j == n_act - 1, 1.0, 0.0))
+        prev = jnp.concatenate([jnp.zeros(1), s[:-1]])
+        amps = jnp.where(act, s - prev, 0.0)
+    else:
+        amps = jnp.where(act, jnp.where(j % 2 == 0, 1.0, -1.0), 0.0)
+    return Shaper(amps, times)
+
+
+def _v2(x, r, zeta):
+    """V(r)^2 of eq. 2.6 at ratios r (distance is 1 in every family)."""
+    lam = pole(r * (2.0 * jnp.pi / jnp.sqrt(1.0 - zeta**2)), zeta)
+    P = jnp.sum(x.amplitudes * jnp.exp(lam[..., None] * x.times), axis=-1)
+    return (jnp.real(P) ** 2 + jnp.imag(P) ** 2) * jnp.exp(-2.0 * jnp.real(lam) * x.duration)
+
+
+def _band(h, zc, kind):
+    c = 1.0 + (0.999 * h * jnp.tanh(zc) if kind == "contiguous" else 0.0)
+    return c - h, c + h
+
+
+def _surrogate(theta, n_act, h, D, mu, zeta, vtol, family, kind, samples=_K_OPT):
+    """Smooth surrogate of max_band V^2 / vtol^2: a log-sum-exp at temperature mu."""
+    lo, hi = _band(h, theta[2], kind)
+    u = -np.cos(np.pi * np.arange(samples) / (samples - 1))
+    r = 0.5 * (lo + hi) + 0.5 * (hi - lo) * jnp.asarray(u)
+    g = _v2(_build(family, theta, n_act, D), r, zeta) / vtol**2
+    return mu * jax.scipy.special.logsumexp(g / mu)
+
+
+def _max_v(theta, n_act, h, D, zeta, family, kind):
+    lo, hi = _band(h, theta[2], kind)
+    r = jnp.linspace(lo, hi, _DENSE)
+    return jnp.sqrt(jnp.max(_v2(_build(family, theta, n_act, D), r, zeta)))
+
+
+@functools.partial(jax.jit, static_argnames=("family", "kind", "n_out", "n_first", "n_in", "samples", "target"))
+def _optimise(theta0, n_act, h0, mu0, mu1, D, zeta, vtol, family, kind, n_out, n_first, n_in, samples=_K_OPT,
+              target=0.9995):
+    """Batched multi-start: for each problem, the largest band half-width h it can hold V <= vtol on.
+
+    Inner solve (fixed h): minimise the log-sum-exp surrogate of max V^2/vtol^2
+    over ``samples`` band samples with L-BFGS -- optax's ``scale_by_lbfgs`` direction,
+    the best of six fixed trial steps, kept only if it lowers the value (fixed
+    cost, no while loops under vmap).  The first solve (``n_first`` steps)
+    lowers the temperature geometrically from ``mu0`` to ``mu1``; the next
+    ``n_out`` solves (``n_in`` steps each, warm-started) move h by a secant
+    step on (log h, log max V) towards max V = vtol, the first one assuming
+    max V ~ h^2.  Feasibility is decided on the true max of V on 257 band
+    points, and the largest feasible h is returned with its parameters (the
+    exact check with jshape.insensitivity follows outside).
+    """
+    opt = optax.scale_by_lbfgs(memory_size=8)
+    steps = jnp.asarray(_STEPS)
+
+    def minimise(theta, n_act, h, D, mu_of, iters):
+        def inner(c, i):
+            th, s, val = c
+            mu = mu_of(i)
+
+            def f(p):
+                v = _surrogate(p, n_act, h, D, mu, zeta, vtol, family, kind, samples)
+                return jnp.where(jnp.isfinite(v), v, jnp.inf)
+
+            g = jax.grad(f)(th)
+            g = jax.tree.map(lambda a: jnp.where(jnp.isfinite(a), a, 0.0), g)
+            direction, s = opt.update(g, s, th)
+            trial = jax.vmap(lambda a: jax.tree.map(lambda p, d: p - a * d, th, direction))(steps)
+            vals = jax.vmap(f)(trial)
+            k = jnp.argmin(vals)
+            cur = f(th)
+            better = vals[k] < cur
+            th = jax.tree.map(lambda p, t: jnp.where(better, t[k], p), th, trial)
+            return (th, s, val), None
+
+        (theta, _, _), _ = jax.lax.scan(inner, (theta, opt.init(theta), 0.0), jnp.arange(iters))
+        return theta
+
+    def one(theta0, n_act, h0, mu0, mu1, D):
+        sched = lambda i: mu0 * (mu1 / mu0) ** jnp.minimum(i / (0.7 * n_first), 1.0)  # noqa: E731
+        theta = minimise(theta0, n_act, h0, D, sched, n_first)
+        v = _max_v(theta, n_act, h0, D, zeta, family, kind)
+        feas = v <= vtol
+        init = (theta, h0, v, jnp.zeros(()), jnp.zeros(()), jnp.full((), jnp.inf),
+                jax.tree.map(lambda a: jnp.where(feas, a, a), theta), jnp.where(feas, h0, 0.0), feas)
+
+        def outer(carry, i):
+            theta, h, v, h_prev, v_prev, _, best, hbest, _ = carry
+            lh, lv = jnp.log(h), jnp.log(jnp.maximum(v, 1e-12))
+            slope = jnp.where(h_prev > 0, (lv - jnp.log(jnp.maximum(v_prev, 1e-12))) / (lh - jnp.log(h_prev)), 2.0)
+            slope = jnp.where(jnp.isfinite(slope) & (slope > 0.3), slope, 2.0)
+            hn = jnp.exp(lh + (jnp.log(vtol * target) - lv) / slope)
+            hn = jnp.clip(hn, 0.5 * h, 2.0 * h)
+            hn = jnp.where(jnp.abs(hn - h) < 1e-12, h * 1.0001, hn)
+            theta_n = minimise(theta, n_act, hn, D, lambda i: mu1, n_in)
+            vn = _max_v(theta_n, n_act, hn, D, zeta, family, kind)
+            ok = (vn <= vtol) & (hn > hbest)
+            best = jax.tree.map(lambda a, b: jnp.where(ok, a, b), theta_n, best)
+            hbest = jnp.where(ok, hn, hbest)
+            return (theta_n, hn, vn, h, v, 0.0, best, hbest, ok), None
+
+        (theta, h, v, _, _, _, best, hbest, _), _ = jax.lax.scan(outer, init, jnp.arange(n_out))
+        gap = jnp.abs(v - vtol) / vtol
+        return best, hbest, gap
+
+    return jax.vmap(one)(theta0, n_act, h0, mu0, mu1, D)
+
+
+@functools.partial(jax.jit, static_argnames=("family", "kind"))
+def _exact(theta, n_act, D, zeta, vtol, family, kind):
+    """Exact insensitivity (jshape.insensitivity kernel) and band edges, batched."""
+    omega = 2.0 * jnp.pi / jnp.sqrt(1.0 - zeta**2)
+
+    def one(th, n, d):
+        x = _build(family, th, n, d)
+        ins = _insensitivity(x, omega, zeta, vtol, kind, (0.0, 2.0), 8001, _HUMP_TOL, 64)
+        edges = _band_edges_kernel(x, omega, zeta, vtol, (0.0, 2.0), 8001, _HUMP_TOL)
+        return ins, edges
+
+    return jax.vmap(one)(theta, n_act, D)
+
+
+@functools.partial(jax.jit, static_argnames=("family", "kind", "steps"))
+def _polish(theta, n_act, D, zeta, vtol, family, kind, steps):
+    """Ratchet on the exact insensitivity: gradient steps (IFT gradient) kept only if they improve it."""
+    omega = 2.0 * jnp.pi / jnp.sqrt(1.0 - zeta**2)
+
+    def one(th, n, d):
+        def f(p):
+            return _insensitivity(_build(family, p, n, d), omega, zeta, vtol, kind, (0.0, 2.0), 8001,
+                                  _HUMP_TOL, 64)
+
+        def body(carry, _):
+            p, val, acc = carry
+            g = jax.grad(f)(p)
+            g = jax.tree.map(lambda a: jnp.where(jnp.isfinite(a), a, 0.0), g)
+            norm = jnp.sqrt(sum(jnp.sum(a**2) for a in jax.tree.leaves(g))) + 1e-30
+            best_p, best_v = p, val
+            for step in (1e-2, 1e-3, 1e-4):
+                q = jax.tree.map(lambda a, b: a + step * b / norm, p, g)
+                vq = f(q)
+                better = vq > best_v
+                best_p = jax.tree.map(lambda a, b: jnp.where(better, a, b), q, best_p)
+                best_v = jnp.where(better, vq, best_v)
+            return (best_p, best_v, acc + (best_v > val)), None
+
+        (p, val, acc), _ = jax.lax.scan(body, (th, f(th), jnp.zeros((), int)), None, length=steps)
+        return p, val, acc
+
+    return jax.vmap(one)(theta, n_act, D)
+# ============================================================================ seeds from LP solutions
+def _cluster(family, amps, times, gap, n_max):
+    """Merge the LP's grid impulses into at most ``n_max`` impulses (same-sign neighbours first)."""
+    amps, times = list(map(float, amps)), list(map(float, times))
+    i = 0
+    while i < len(amps) - 1:  # neighbours of one sign closer than the grid gap are one impulse
+        if times[i + 1] - times[i] <= gap and amps[i] * amps[i + 1] > 0:
+            a = amps[i] + amps[i + 1]
+            times[i] = (amps[i] * times[i] + amps[i + 1] * times[i + 1]) / a
+            amps[i] = a
+            del amps[i + 1], times[i + 1]
+        else:
+            i += 1
+    if family == "um":
+        amps = [1.0 if a > 0 else -1.0 for a in amps]
+        i = 0
+        while i < len(amps) - 1:  # UM needs alternation: drop repeated signs
+            if amps[i] == amps[i + 1]:
+                del amps[i + 1], times[i + 1]
+            else:
+                i += 1
+        while amps and amps[0] < 0:
+            del amps[0], times[0]
+        while amps and amps[-1] < 0:
+            del amps[-1], times[-1]
+    while len(amps) > n_max:
+        d = np.diff(times)
+        if family == "um":
+            i = int(np.argmin(d[1:-1])) + 1 if len(d) > 2 else 0
+            del amps[i:i + 2], times[i:i + 2]
+        else:
+            i = int(np.argmin(d))
+            a = amps[i] + amps[i + 1]
+            times[i] = 0.5 * (times[i] + times[i + 1])
+            amps[i] = a
+            del amps[i + 1], times[i + 1]
+    return np.asarray(amps), np.asarray(times)
+
+
+def _theta_from(family, amps, times, D, n_max, kind, lo, hi):
+    """Unconstrained parameters of ``_build`` that reproduce (amps, times) and the band centre."""
+    n = len(amps)
+    times = np.clip(np.asarray(times) - times[0], 0.0, D)
+    zt = np.zeros(n_max)
+    inc = np.diff(times)
+    zt[: n - 1] = np.log(np.maximum(inc / D, 1e-7))
+    zt[n_max - 1] = _span_logit(times[-1] / D)
+    za = np.zeros(n_max if family != "um" else 1)
+    if family == "positive":
+        a = np.maximum(amps, 1e-9)
+        za[:n] = np.log(a / a.sum())
+    elif family == "ps":
+        s = np.cumsum(amps) / np.sum(amps)
+        za[: n - 1] = np.arctanh(np.clip(s[:-1], -1 + 1e-7, 1 - 1e-7))
+    h = 0.5 * (hi - lo)
+    zc = np.arctanh(np.clip((0.5 * (lo + hi) - 1.0) / (0.999 * max(h, 1e-9)), -0.999, 0.999))
+    return zt, za, (zc if kind == "contiguous" else 0.0), n, h
+
+
+# ============================================================================ the front
+@pytree_dataclass(meta=("family", "kind"))
+class Front:
+    """An insensitivity-duration front with certified upper bounds (issue 3).
+
+    Arrays have one entry per requested duration (in damped periods
+    T_d = 2 pi / (omega sqrt(1 - zeta^2))):
+
+    ``durations``
+        D; every front shaper has duration <= D;
+    ``insensitivity``
+        exact insensitivity (``jshape.insensitivity``, ``kind``, window (0, 2))
+        of the front shaper -- the best found, monotone in D;
+    ``edges``
+        [lo, hi] of its band (frequency ratios);
+    ``shapers``
+        a batched :class:`~jshape.Shaper` (times in T_d, impulse slots beyond
+        ``n_impulses`` have zero amplitude at t = 0); :meth:`shaper` rescales;
+    ``bound``
+        certified upper bound on the insensitivity of *any* shaper of the family
+        (any number of impulses, any times) with duration <= D, or NaN; the
+        smallest bound certified at any requested D' >= D (which covers D);
+    ``bound_certified``
+        whether ``bound`` carries verified certificates (always true where
+        finite);
+    ``residual``
+        max over 2001 points of the claimed band of (V - vtol)+, plus the
+        violation of the family's amplitude rule -- should be ~0;
+    ``converged``
+        the optimiser's bracket on the band closed (relative 1e-3) and the
+        exact check confirmed it;
+    ``iterations``
+        L-BFGS iterations on the winning start's path (multi-start or LP-seeded
+        run, then the refinement) plus the ratchet polish steps.
+
+    ``certificates`` holds, per duration, the tuple of :class:`Certificate`
+    objects behind ``bound`` (one for the symmetric kind, a covering for the
+    contiguous kind).
+    """
+
+    family: str
+    kind: str
+    durations: Any
+    insensitivity: Any
+    edges: Any
+    shapers: Any
+    n_impulses: Any
+    bound: Any
+    bound_certified: Any
+    residual: Any
+    converged: Any
+    iterations: Any
+    vtol: Any
+    zeta: Any
+    certificates: Any = ()
+
+    @property
+    def gap(self):
+        """bound - insensitivity (absolute)."""
+        return self.bound - self.insensitivity
+
+    @property
+    def relative_gap(self):
+        """(bound - insensitivity) / bound; 0 where both vanish."""
+        b = np.asarray(self.bound)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(b > 0, (b - np.asarray(self.insensitivity)) / b, 0.0)
+
+    def shaper(self, i, omega=None):
+        """The front shaper at index ``i`` (zero-amplitude slots dropped).
+
+        Times are in T_d, or in seconds for the mode ``omega`` (rad/s) at the
+        front's damping ratio when ``omega`` is given.
+        """
+        n = int(np.asarray(self.n_impulses)[i])
+        amps = np.asarray(self.shapers.amplitudes)[i, :n]
+        times = np.asarray(self.shapers.times)[i, :n]
+        order = np.argsort(times, kind="stable")
+        scale = 1.0
+        if omega is not None:
+            _v.check_positive("omega", omega)
+            scale = 2.0 * np.pi / (float(omega) * np.sqrt(1.0 - float(self.zeta) ** 2))
+        return Shaper(jnp.asarray(amps[order]), jnp.asarray(times[order] * scale))
+
+    def to_dict(self):
+        """Plain-Python (JSON-ready) form: one record per duration."""
+        out = {"family": self.family, "kind": self.kind, "vtol": float(self.vtol), "zeta": float(self.zeta),
+               "units": "durations and times in damped periods T_d", "points": []}
+        for i, d in enumerate(np.asarray(self.durations)):
+            x = self.shaper(i)
+            out["points"].append({
+                "duration": float(d),
+                "insensitivity": float(np.asarray(self.insensitivity)[i]),
+                "edges": [float(e) for e in np.asarray(self.edges)[i]],
+                "bound": float(np.asarray(self.bound)[i]),
+                "relative_gap": float(self.relative_gap[i]),
+                "converged": bool(np.asarray(self.converged)[i]),
+                "amplitudes": [float(a) for a in np.asarray(x.amplitudes)],
+                "times": [float(t) for t in np.asarray(x.times)],
+            })
+        return out
+
+
+def _check_args(family, durations, vtol, kind, zeta, counts, seeds):
+    _v.check_choice("family", family, FAMILIES)
+    _v.check_choice("kind", kind, KINDS)
+    _v.check_vtol(vtol)
+    _v.check_zeta(zeta)
+    if _v.is_traced(durations) or _v.is_traced(vtol) or _v.is_traced(zeta):
+        raise ValueError("pareto_front is a Python-level driver: durations, vtol and zeta must be concrete")
+    d = np.atleast_1d(np.asarray(durations, dtype=float))
+    if d.ndim != 1 or d.size == 0:
+        raise ValueError(f"durations={durations!r} is invalid: allowed values are a non-empty 1-d list")
+    _v.check_positive("durations", d)
+    if np.any(d > 10.0):
+        raise ValueError(f"durations={d.max()!r} is invalid: allowed range is 0 < duration <= 10 (in T_d)")
+    counts = tuple(DEFAULT_COUNTS[family] if counts is None else counts)
+    if not counts:
+        raise ValueError("counts=() is invalid: allowed values are non-empty tuples of impulse counts")
+    low = 3 if family in ("ps", "um") else 2
+    for n in counts:
+        _v.check_count("counts", n, minimum=low)
+        if n > _MAX_IMPULSES:
+            raise ValueError(f"counts={n} is invalid: allowed range is {low} <= n <= {_MAX_IMPULSES}")
+        if family == "um" and n % 2 == 0:
+            raise ValueError(f"counts={n} is invalid: unity-magnitude shapers (eq. 2.27) need an odd count")
+    seeds = _v.check_count("seeds", seeds)
+    return d, counts, seeds
+
+
+def _random_starts(key, family, kind, counts, n_max, durations, seeds):
+    rows = [(n, d) for n in counts for d in durations for _ in range(seeds)]
+    k1, k2 = jax.random.split(jax.random.PRNGKey(key))
+    b = len(rows)
+    zt = 0.5 * jax.random.normal(k1, (b, n_max))
+    za = (0.6 * jax.random.normal(k2, (b, n_max))) if family != "um" else jnp.zeros((b, 1))
+    zc = jnp.zeros(b)
+    n_act = jnp.asarray([r[0] for r in rows])
+    d = jnp.asarray([r[1] for r in rows], dtype=float)
+    return (zt, za, zc), n_act, 0.12 * d + 0.01, jnp.full(b, 0.05), d
+
+
+def _run(family, kind, zeta, vtol, starts, n_out, n_first, n_in, samples=_K_OPT, mu1=1e-3, target=0.9995):
+    theta0, n_act, h0, mu0, d = starts
+    best, hbest, gap = _optimise(theta0, n_act, h0, mu0, jnp.full(d.shape, mu1), d, jnp.asarray(zeta, float),
+                                 jnp.asarray(vtol, float), family, kind, n_out, n_first, n_in, samples, target)
+    ins, edges = _exact(best, n_act, d, jnp.asarray(zeta, float), jnp.asarray(vtol, float), family, kind)
+    closed = (np.asarray(gap) <= 1e-3) & (np.asarray(hbest) > 0)
+    return best, np.asarray(ins), np.asarray(edges), closed, n_act
+
+
+def _stack_theta(thetas):
+    return tuple(jnp.stack([jnp.asarray(t[i], float) for t in thetas]) for i in range(3))
+
+
+def pareto_front(family, durations=None, vtol=0.05, kind="symmetric", *, zeta=0.0, counts=None, seeds=1,
+                 bound=True, on_fail="warn", key=0, progress=False, n_first=200, n_out=5, n_in=60,
+                 polish_steps=4):
+    """Insensitivity-duration front of a shaper family, with certified upper bounds (issue 3).
+
+    For each duration D (in damped periods T_d; default 0.30, 0.35, ..., 2.50)
+    finds the shaper of duration <= D with the largest insensitivity at
+    tolerance ``vtol`` (``kind`` "symmetric" or "contiguous", measured by
+    :func:`jshape.insensitivity` with its default window r in (0, 2);
+    section 2.4.3.1) and, with ``bound=True``, certifies how far from optimal
+    it can be.
+
+    ``family``
+        "positive" (A_j >= 0, sum 1: eq. 2.8, 2.10), "ps" (partial sums in
+        [-1, 1], eq. 2.25, amplitudes free) or "um" (amplitudes +-1
+        alternating, eq. 2.27).  ``counts`` are the impulse counts tried
+        (default: positive 2..9, PS 3..9, UM 3, 5, 7, 9), ``seeds`` random
+        starts per count and duration.
+    Algorithm
+        1. Random multi-start: all starts of all durations in one vmapped,
+           jitted run (:func:`_optimise`: L-BFGS on a log-sum-exp surrogate of
+           max V^2 over the band at fixed half-width h, then secant steps on h).
+           Every start is ranked by its exact insensitivity.
+        2. ``bound=True`` (needs SciPy): the convex relaxation -- impulse times
+           on a grid, amplitudes the LP variables, |P(lam_k)| <= vtol at band
+           samples -- is solved by HiGHS and its dual re-evaluated over
+           continuous time (:func:`certificate_value`); bisection (symmetric)
+           or a covering sweep over band offsets (contiguous) gives the
+           certified bound.  The LP's near-optimal grid shapers are clustered
+           into <= max(counts) impulses and optimised as further starts.
+        3. A ratchet polish on the exact insensitivity (IFT gradient, steps kept
+           only if they improve it), then the monotone envelope over D (a
+           shaper of duration <= D' <= D is admissible at D).
+    ``on_fail``
+        "warn" (default), "raise" or "ignore" when a point did not converge or
+        is not certified within 1 % of its bound.
+
+    Returns a :class:`Front`.  For UM shapers the bound is that of the convex
+    hull of all UM shapers (partial sums in [0, 1], any number of impulses),
+    a valid bound for every UM shaper.
+    """
+    durations = DEFAULT_DURATIONS if durations is None else durations
+    d, counts, seeds = _check_args(family, durations, vtol, kind, zeta, counts, seeds)
+    _v.check_choice("on_fail", on_fail, ("warn", "raise", "ignore"))
+    vtol, zeta = float(vtol), float(zeta)
+    if bound:
+        _linprog()  # fail fast (before the multi-start) when the optional SciPy is missing
+    n_max = max(counts)
+    say = functools.partial(print, flush=True) if progress else (lambda *a, **k: None)
+    t0 = time.perf_counter()
+    statics = (n_out, n_first, n_in)
+
+    # ---- 1. random multi-start
+    starts = _random_starts(key, family, kind, counts, n_max, d, seeds)
+    best, ins, edges, closed, n_act = _run(family, kind, zeta, vtol, starts, *statics)
+    per = len(counts) * seeds
+    idx = np.asarray([[k * len(d) * seeds + i * seeds + s for k in range(len(counts)) for s in range(seeds)]
+                      for i in range(len(d))])
+    pick = idx[np.arange(len(d)), np.argmax(ins[idx], axis=1)]
+    iters = (n_first + n_out * n_in) + (n_first + (n_out + 3) * n_in) + polish_steps
+    cand = [{"theta": tuple(np.asarray(b[j]) for b in best), "n": int(n_act[j]), "ins": float(ins[j]),
+             "closed": bool(closed[j])} for j in pick]
+    say(f"[{family}/{kind}] multi-start: {len(d) * per} starts in {time.perf_counter() - t0:.1f} s")
+
+    # ---- 2. certified bounds and LP seeds
+    bounds = np.full(len(d), np.nan)
+    certs = [()] * len(d)
+    if bound:
+        seed_rows = []
+        for i, D in enumerate(d):
+            lp = _BandLP(family, D, zeta)
+            if kind == "symmetric":
+                b, c, sd = _symmetric_bound(lp, vtol, 0.5 * cand[i]["ins"])
+                certs[i] = (c,)
+            else:
+                b, cs, sd = _contiguous_bound(lp, vtol, cand[i]["ins"])
+                certs[i] = tuple(cs)
+            bounds[i] = b
+            for amps, times, lo, hi in sorted(sd, key=lambda s: s[3] - s[2])[-2:]:
+                a, t = _cluster(family, amps, times, 1.5 * D / (lp.base.size - 1), n_max)
+                if len(a) >= (2 if family == "positive" else 3):
+                    seed_rows.append((i, _theta_from(family, a, t, D, n_max, kind, lo, hi)))
+            say(f"[{family}/{kind}] D={D:.3f}: multi-start {cand[i]['ins']:.4f}, bound {b:.4f} "
+                f"({lp.n_lp} LPs, {time.perf_counter() - t0:.0f} s)")
+        if seed_rows:
+            # pad to the multi-start batch when that at most doubles the work: same shapes, no recompilation
+            b1 = len(d) * per
+            rows = seed_rows * (b1 // len(seed_rows)) + seed_rows[: b1 % len(seed_rows)] \
+                if len(seed_rows) < b1 <= 2 * len(seed_rows) else seed_rows
+            th = _stack_theta([s[1][:3] for s in rows])
+            n_a = jnp.asarray([s[1][3] for s in rows])
+            dd = jnp.asarray([d[s[0]] for s in rows], dtype=float)
+            h0 = jnp.asarray([0.98 * s[1][4] for s in rows])
+            st = (th, n_a, h0, jnp.full(len(rows), 0.003), dd)
+            b2, ins2, _, closed2, _ = _run(family, kind, zeta, vtol, st, *statics)
+            gained = 0
+            for j, (i, _) in enumerate(seed_rows):
+                if ins2[j] > cand[i]["ins"]:
+                    gained += 1
+                    cand[i] = {"theta": tuple(np.asarray(b[j]) for b in b2), "n": int(n_a[j]),
+                               "ins": float(ins2[j]), "closed": bool(closed2[j])}
+            say(f"[{family}/{kind}] {len(seed_rows)} LP-seeded starts, {gained} improved the front "
+                f"({time.perf_counter() - t0:.0f} s)")
+
+    # ---- 3. refine the winners (_K_REFINE samples, temperature 1e-6, secant target vtol (1 - 1e-6)), ratchet polish,
+    #         monotone envelope
+    th = _stack_theta([c["theta"] for c in cand])
+    n_a = jnp.asarray([c["n"] for c in cand])
+    dj, zj, vj = jnp.asarray(d), jnp.asarray(zeta), jnp.asarray(vtol)
+    h0 = jnp.asarray([max(0.5 * c["ins"], 1e-3) * 0.995 for c in cand])
+    st = (th, n_a, h0, jnp.full(len(d), _MU_REFINE), dj)
+    b3, ins3, _, closed3, _ = _run(family, kind, zeta, vtol, st, n_out + 3, n_first, n_in, samples=_K_REFINE,
+                                   mu1=1e-6, target=1.0 - 1e-6)
+    for i in range(len(d)):
+        if ins3[i] > cand[i]["ins"]:
+            cand[i] = {"theta": tuple(np.asarray(b[i]) for b in b3), "n": cand[i]["n"], "ins": float(ins3[i]),
+                       "closed": bool(closed3[i])}
+    say(f"[{family}/{kind}] refined ({time.perf_counter() - t0:.0f} s)")
+    th = _stack_theta([c["theta"] for c in cand])
+    if polish_steps:
+        th, _, _ = _polish(th, n_a, dj, zj, vj, family, kind, polish_steps)
+    ins, edges = _exact(th, n_a, dj, zj, vj, family, kind)
+    ins, edges = np.asarray(ins), np.asarray(edges)
+    shapers = jax.vmap(lambda t, n, x: _build(family, t, n, x))(th, n_a, dj)
+    amps, times = np.asarray(shapers.amplitudes), np.asarray(shapers.times)
+    src = np.arange(len(d))
+    run_best = -1
+    for i in np.argsort(d, kind="stable"):
+        if run_best >= 0 and ins[run_best] > ins[i]:
+            src[i] = run_best
+        else:
+            run_best = i
+    ins, edges, amps, times = ins[src], edges[src], amps[src], times[src]
+    n_imp = np.asarray(n_a)[src]
+    closed = np.asarray([cand[j]["closed"] for j in src]) | (ins == 0)
+    residual = _residuals(family, amps, times, n_imp, edges, ins, zeta, vtol)
+    if bound:
+        # a certificate for D' covers every shaper of duration <= D': bound(D) = min over D' >= D (each computed
+        # bound is independently a little loose, and a bisection that ran out of solves gives inf)
+        certs = list(certs)
+        best, src = np.inf, None
+        for i in np.argsort(d, kind="stable")[::-1]:
+            if bounds[i] < best:
+                best, src = bounds[i], i
+            elif best < bounds[i]:
+                bounds[i], certs[i] = best, certs[src]
+    front = Front(family, kind, d, ins, edges, Shaper(jnp.asarray(amps), jnp.asarray(times)), n_imp,
+                  bounds, np.isfinite(bounds), residual, closed & (residual <= 1e-9),
+                  np.full(len(d), iters), vtol, zeta, tuple(certs))
+    say(f"[{family}/{kind}] done in {time.perf_counter() - t0:.1f} s")
+    _report(front, bound, on_fail)
+    return front
+
+
+def _residuals(family, amps, times, n_imp, edges, ins, zeta, vtol):
+    """Independent re-check of each front point: (V - vtol)+ on its band, and the amplitude rule."""
+    out = np.zeros(len(ins))
+    for i in range(len(ins)):
+        a, t = amps[i, : n_imp[i]], times[i, : n_imp[i]]
+        lo, hi = edges[i]
+        if ins[i] <= 0 or hi <= lo:
+            r = np.array([1.0])
+        else:
+            r = np.linspace(lo, hi, 2001)[1:-1]
+        lam = _poles_np(r, zeta)
+        v = np.abs(np.exp(np.multiply.outer(lam, t)) @ a) * np.exp(-lam.real * t.max())
+        bad = max(0.0, float(v.max()) - vtol * (1 + _HUMP_TOL)) if ins[i] > 0 else 0.0
+        s = np.cumsum(a[np.argsort(t, kind="stable")])
+        rule = abs(s[-1] - 1.0)
+        if family == "positive":
+            rule = max(rule, float(max(0.0, -a.min())))
+        elif family == "ps":
+            rule = max(rule, float(max(0.0, np.abs(s).max() - 1.0)))
+        else:
+            rule = max(rule, float(np.abs(np.abs(a) - 1.0).max()))
+        out[i] = bad + rule
+    return out
+
+
+def _report(front, bound, on_fail):
+    if on_fail == "ignore":
+        return
+    bad = ~np.asarray(front.converged)
+    msgs = []
+    if bad.any():
+        msgs.append(f"{int(bad.sum())} point(s) did not converge (durations "
+                    f"{np.asarray(front.durations)[bad].round(3).tolist()})")
+    if bound:
+        loose = np.asarray(front.relative_gap) > 0.01
+        if loose.any():
+            msgs.append(f"{int(loose.sum())} point(s) are more than 1 % below their certified bound (durations "
+                        f"{np.asarray(front.durations)[loose].round(3).tolist()})")
+    if not msgs:
+        return
+    text = f"pareto_front({front.family!r}, kind={front.kind!r}): " + "; ".join(msgs)
+    if on_fail == "raise":
+        raise RuntimeError(text)
+    warnings.warn(text, RuntimeWarning, stacklevel=3)

@@ -1,0 +1,257 @@
+"""Insensitivity-duration fronts (jshape.design.fronts): certificates re-checked independently in NumPy,
+bounds against every catalog shaper, a small front against the ZV / ZVD / EI closed forms, bad input.
+
+Independent references used here:
+* eq. 2.6 written out in NumPy (conftest.numpy_vibration) for the residual vibration;
+* the certificate's closed form re-evaluated on a dense time grid in NumPy (min psi, psi(D) - TV, psi(D) - PV);
+* the closed-form catalog shapers of jshape.shapers (ZV, ZVD, EI at zeta = 0: eq. 2.6-2.12) and the published
+  PS/UM fits (Tables 2.2-2.4), whose insensitivities any certified bound must exceed.
+"""
+import math
+import sys
+
+import numpy as np
+import pytest
+
+import jshape
+from jshape import shapers as S
+from jshape.design import fronts as F
+from conftest import numpy_vibration
+
+pytest.importorskip("scipy")
+
+TWO_PI = 2.0 * math.pi   # omega for which T_d = 1 at zeta = 0 (front units)
+
+
+def family_of(name):
+    return "ps" if name.startswith("ps_") else "um" if name.startswith("um_") else "positive"
+
+
+CATALOG = {
+    "zv": S.zv(TWO_PI), "zvd": S.zvd(TWO_PI), "zvdd": S.zvdd(TWO_PI), "ei": S.ei(TWO_PI),
+    "ei2h": S.ei2h(TWO_PI), "mis_zv3": S.mis_zv(TWO_PI, 0.0, 3),
+    "ps_zv": S.ps_zv(TWO_PI), "um_zv": S.um_zv(TWO_PI), "ps_zvd": S.ps_zvd(TWO_PI), "um_zvd": S.um_zvd(TWO_PI),
+    "ps_ei": S.ps_ei(TWO_PI), "um_ei": S.um_ei(TWO_PI), "ps_ei2h": S.ps_ei2h(TWO_PI),
+    "um_ei2h": S.um_ei2h(TWO_PI),
+}
+
+
+def in_family(family, amps, times, tol=1e-12):
+    """Amplitude rules checked directly: eq. 2.8 + 2.10 (positive), 2.25 (PS), 2.27 (UM)."""
+    a = np.asarray(amps)[np.argsort(times, kind="stable")]
+    s = np.cumsum(a)
+    if abs(s[-1] - 1.0) > 1e-9:
+        return False
+    if family == "positive":
+        return bool(np.all(a >= -tol))
+    if family == "ps":
+        return bool(np.all(np.abs(s) <= 1 + tol))
+    return bool(np.allclose(a, [(-1.0) ** j for j in range(a.size)]))
+
+
+def dense_certificate_value(family, D, zeta, r, w, n=400001):
+    """min over the family of Re sum_k w_k Phat_k, by brute force on a dense time grid (NumPy, no shortcuts)."""
+    w = np.asarray(w, complex)
+    wd = TWO_PI / math.sqrt(1 - zeta**2) * np.asarray(r) * math.sqrt(1 - zeta**2)
+    sig = zeta * TWO_PI / math.sqrt(1 - zeta**2) * np.asarray(r)
+    t = np.linspace(0.0, D, n)
+    psi = np.zeros(n)
+    for wk, a, b in zip(w, sig, wd):   # Re(w e^{(a + ib) t} e^{-a D}) term by term
+        psi += np.exp(a * (t - D)) * (wk.real * np.cos(b * t) - wk.imag * np.sin(b * t))
+    dpsi = np.diff(psi)
+    if family == "positive":
+        return psi.min()
+    if family == "ps":
+        return psi[-1] - np.abs(dpsi).sum()
+    return psi[-1] - np.clip(dpsi, 0, None).sum()
+
+
+# ----------------------------------------------------------------------------- certificates
+@pytest.mark.parametrize("family,zeta", [("positive", 0.0), ("ps", 0.1), ("um", 0.0)])
+def test_certificate_value_matches_dense_grid_and_is_a_lower_bound(family, zeta, rng):
+    D = 0.6
+    cert = F.certify_band(family, D, 0.85, 1.15, zeta)
+    assert np.isclose(np.abs(cert.weights).sum(), 1.0)
+    dense = dense_certificate_value(family, D, zeta, cert.r, cert.weights)
+    # the rigorous value never exceeds the brute-force minimum (a dense grid over-estimates a min and
+    # under-estimates a variation), and the two agree to the grid's resolution
+    assert cert.value <= dense + 1e-12
+    assert cert.value >= dense - 1e-6
+    # duality: every shaper of the family with span <= D has max_k V(r_k) >= value (eq. 2.6 in NumPy)
+    omega = TWO_PI / math.sqrt(1 - zeta**2)
+    for _ in range(200):
+        n = int(rng.integers(2, 10)) | (1 if family == "um" else 0)
+        times = np.sort(np.concatenate([[0.0], rng.uniform(0, D, n - 2), [D * rng.uniform(0.5, 1.0)]]))
+        if family == "positive":
+            amps = rng.dirichlet(np.ones(n))
+        elif family == "ps":
+            s = np.concatenate([rng.uniform(-1, 1, n - 1), [1.0]])
+            amps = np.diff(np.concatenate([[0.0], s]))
+        else:
+            amps = np.array([(-1.0) ** j for j in range(n)])
+        worst = max(numpy_vibration(amps, times, omega * rk, zeta) for rk in cert.r)
+        assert worst >= cert.value - 1e-12
+
+
+def test_certificate_value_rejects_overweight_and_bad_family():
+    with pytest.raises(ValueError, match="weights"):
+        F.certificate_value("positive", 1.0, 0.0, [1.0, 1.1], [0.8, 0.8])
+    with pytest.raises(ValueError, match="family"):
+        F.certificate_value("negative", 1.0, 0.0, [1.0], [1.0])
+
+
+def test_zero_duration_width_certificate_is_exact_for_zv():
+    """Below 0.5 T_d no positive shaper reaches V = 0 at r = 1 (ZV is the shortest, eq. 2.6-2.9).  Closed form:
+    at r = 1 the impulses are points e^{i 2 pi t_j} on an arc of angle 2 pi D < pi, and the nearest convex
+    combination to 0 lies on the chord, at distance cos(pi D).  The single-sample certificate must equal it."""
+    for D in (0.3, 0.45):
+        cert = F.certify_band("positive", D, 1.0, 1.0)
+        assert cert.value == pytest.approx(abs(math.cos(math.pi * D)), abs=2e-6)
+        assert cert.value <= abs(math.cos(math.pi * D)) + 1e-12
+
+
+# ----------------------------------------------------------------------------- bounds vs the catalog
+@pytest.mark.parametrize("name", sorted(CATALOG))
+def test_symmetric_bound_exceeds_every_catalog_shaper(name):
+    x = CATALOG[name]
+    fam = family_of(name)
+    assert in_family(fam, x.amplitudes, x.times)
+    D = float(x.duration)
+    ins = float(jshape.insensitivity(x, TWO_PI, 0.0, 0.05, "symmetric"))
+    bound, certs = F.insensitivity_bound(fam, D, 0.05, "symmetric", hint=ins)
+    assert bound >= ins
+    assert bound <= 2.0
+    assert all(c.certifies(0.05) for c in certs)
+
+
+@pytest.mark.parametrize("name", ["zv", "um_zv"])
+def test_contiguous_bound_exceeds_catalog_shaper(name):
+    x = CATALOG[name]
+    fam = family_of(name)
+    D = float(x.duration)
+    ins = float(jshape.insensitivity(x, TWO_PI, 0.0, 0.05, "contiguous"))
+    bound, certs = F.insensitivity_bound(fam, D, 0.05, "contiguous", hint=ins)
+    assert ins <= bound <= 2.0
+    # the covering: every window [a, a + bound] that contains r = 1 and lies inside jshape's window (0, 2)
+    # (a band is cut at r = 2) holds the support of some certificate
+    for a in np.linspace(1.0 - bound, min(1.0, 2.0 - bound), 201):
+        assert any(a <= c.span[0] and c.span[1] <= a + bound + 1e-12 for c in certs)
+        assert all(c.certifies(0.05) for c in certs)
+
+
+def test_family_bounds_are_nested():
+    """Positive shapers are UM-hull shapers are PS shapers (s monotone in [0,1] c s in [0,1] c |s| <= 1)."""
+    b = {fam: F.insensitivity_bound(fam, 0.7, 0.05, "symmetric")[0] for fam in F.FAMILIES}
+    assert b["positive"] <= b["um"] + 1e-3 and b["um"] <= b["ps"] + 1e-3
+
+
+# ----------------------------------------------------------------------------- a small front
+# default iteration counts (the compiled kernels are the cost, not the iterations); no ratchet polish (its
+# compilation alone takes longer than the rest of the front)
+SMALL = dict(counts=(2, 3), seeds=2, polish_steps=0, on_fail="ignore")
+
+
+@pytest.fixture(scope="module")
+def small_front():
+    return F.pareto_front("positive", [0.5, 1.0], 0.05, "symmetric", **SMALL)
+
+
+def test_front_against_closed_forms(small_front):
+    f = small_front
+    ins = np.asarray(f.insensitivity)
+    zv = float(jshape.insensitivity(S.zv(TWO_PI), TWO_PI, 0.0, 0.05, "symmetric"))
+    # D = 0.5 T_d: two impulses at 0 and T_d/2 with equal amplitudes is the only shaper with V(1) = 0; the
+    # best symmetric band is ZV's (closed form 2 - (4/pi) acos(0.05) ... computed by jshape.insensitivity)
+    zv_closed = 2.0 * (1.0 - 2.0 / math.pi * math.acos(0.05))
+    assert zv == pytest.approx(zv_closed, rel=1e-9)
+    # the optimiser approaches the optimum from below, to its secant target vtol (1 - 1e-6): front >= ZV
+    # within that relative tolerance, and equal to it to 1e-4
+    assert ins[0] >= zv * (1 - 2e-6)
+    assert ins[0] == pytest.approx(zv, rel=1e-4)
+    # D = 1 T_d: at least ZVD and EI (their durations are exactly 1 T_d at zeta = 0)
+    for x in (S.zvd(TWO_PI), S.ei(TWO_PI), S.mis_zv(TWO_PI, 0.0, 3)):
+        assert float(x.duration) <= 1.0 + 1e-12
+        assert ins[1] >= float(jshape.insensitivity(x, TWO_PI, 0.0, 0.05, "symmetric")) * (1 - 2e-6)
+
+
+def test_front_points_are_honest(small_front):
+    f = small_front
+    assert f.family == "positive" and f.kind == "symmetric"
+    bound, gap = np.asarray(f.bound), np.asarray(f.gap)
+    ins = np.asarray(f.insensitivity)
+    assert np.all(np.isfinite(bound)) and np.all(bound >= ins) and np.all(gap >= 0)
+    assert np.allclose(gap, bound - ins)
+    # bounds are monotone in D, and each rests on certificates for a duration >= D
+    assert np.all(np.diff(bound[np.argsort(f.durations)]) >= 0)
+    for D, cs in zip(np.asarray(f.durations), f.certificates):
+        assert cs and all(c.duration >= D - 1e-12 and c.certifies(0.05) for c in cs)
+    assert np.all(np.asarray(f.relative_gap) < 0.01)
+    assert np.all(np.asarray(f.residual) <= 1e-9)
+    assert np.asarray(f.iterations).shape == (2,) and np.all(np.asarray(f.iterations) > 0)
+    assert np.asarray(f.converged).dtype == bool
+    for i, D in enumerate(np.asarray(f.durations)):
+        x = f.shaper(i)
+        a, t = np.asarray(x.amplitudes), np.asarray(x.times)
+        assert in_family("positive", a, t) and t.min() >= 0 and t.max() <= D + 1e-12
+        # the reported insensitivity, re-measured; V <= vtol inside the band (NumPy eq. 2.6), > vtol just outside
+        assert float(jshape.insensitivity(x, TWO_PI, 0.0, 0.05, "symmetric")) == pytest.approx(ins[i], abs=1e-12)
+        lo, hi = 1 - ins[i] / 2, 1 + ins[i] / 2
+        for r in np.linspace(lo, hi, 301):
+            assert numpy_vibration(a, t, TWO_PI * r, 0.0) <= 0.05 * (1 + 1e-6)
+        assert max(numpy_vibration(a, t, TWO_PI * r, 0.0) for r in (lo - 1e-4, hi + 1e-4)) > 0.05
+    # a front shaper rescaled to a mode keeps its insensitivity (insensitivity is scale-free)
+    y = f.shaper(1, omega=3.0)
+    assert float(jshape.insensitivity(y, 3.0, 0.0, 0.05, "symmetric")) == pytest.approx(ins[1], abs=1e-9)
+    d = f.to_dict()
+    assert len(d["points"]) == 2 and d["points"][1]["bound"] == pytest.approx(bound[1])
+
+
+def test_front_without_scipy(monkeypatch, small_front):
+    monkeypatch.setitem(sys.modules, "scipy.optimize", None)   # import scipy.optimize now raises ImportError
+    with pytest.raises(ImportError, match="scipy"):
+        F.pareto_front("positive", [0.5], counts=(2,))
+    with pytest.raises(ImportError, match="scipy"):
+        F.insensitivity_bound("positive", 0.5)
+    # the front itself needs no SciPy (same settings as small_front: the compiled kernels are reused)
+    f = F.pareto_front("positive", [0.5, 1.0], 0.05, "symmetric", bound=False, **SMALL)
+    assert np.isnan(np.asarray(f.bound)).all()
+    zv = float(jshape.insensitivity(S.zv(TWO_PI), TWO_PI, 0.0, 0.05, "symmetric"))
+    assert float(np.asarray(f.insensitivity)[0]) == pytest.approx(zv, rel=1e-4)
+    assert float(np.asarray(f.insensitivity)[1]) >= 0.99 * float(np.asarray(small_front.insensitivity)[1])
+
+
+# ----------------------------------------------------------------------------- bad input
+@pytest.mark.parametrize("kwargs,name", [
+    (dict(family="negative"), "family"),
+    (dict(kind="total"), "kind"),
+    (dict(vtol=1.0), "vtol"),
+    (dict(vtol=0.0), "vtol"),
+    (dict(zeta=-0.1), "zeta"),
+    (dict(durations=[]), "durations"),
+    (dict(durations=[0.5, -1.0]), "durations"),
+    (dict(durations=[20.0]), "durations"),
+    (dict(durations=[[0.5]]), "durations"),
+    (dict(counts=()), "counts"),
+    (dict(counts=(1,)), "counts"),
+    (dict(family="ps", counts=(2,)), "counts"),
+    (dict(family="um", counts=(4,)), "counts"),
+    (dict(counts=(40,)), "counts"),
+    (dict(seeds=0), "seeds"),
+    (dict(on_fail="maybe"), "on_fail"),
+])
+def test_bad_input_names_the_parameter(kwargs, name):
+    args = dict(family="positive", durations=[0.5])
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=name):
+        F.pareto_front(**args)
+
+
+def test_bad_band_and_bound_input():
+    with pytest.raises(ValueError, match="band"):
+        F.certify_band("positive", 1.0, 1.2, 1.1)
+    with pytest.raises(ValueError, match="duration"):
+        F.certify_band("positive", -1.0, 0.9, 1.1)
+    with pytest.raises(ValueError, match="kind"):
+        F.insensitivity_bound("positive", 1.0, kind="total")
+    with pytest.raises(ValueError, match="vtol"):
+        F.insensitivity_bound("positive", 1.0, vtol=2.0)
