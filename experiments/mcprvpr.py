@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import math
 import os
 import sys
@@ -532,6 +533,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--table", action="store_true")
     ap.add_argument("--front", action="store_true")
+    ap.add_argument("--replot", action="store_true",
+                    help="rebuild section 4 (front figures and tables) from docs/results/smooth_front.json and the "
+                         "impulse fronts in docs/results/pareto.json, without re-optimising")
     ap.add_argument("--quick", action="store_true", help="smoke run (few seeds/steps), outputs under /tmp/mcprvpr")
     ap.add_argument("--seeds", type=int, default=16)
     ap.add_argument("--steps", type=int, default=600)
@@ -543,6 +547,8 @@ def main(argv=None):
     ap.add_argument("--wait-pid", dest="wait_pid", type=int, default=None,
                     help="before writing the Markdown, wait for this process (e.g. a --front run) to exit")
     opts = ap.parse_args(argv)
+    if opts.replot:
+        return replot(opts)
     if not (opts.table or opts.front):
         opts.table = opts.front = True
     if opts.quick:
@@ -570,6 +576,8 @@ def main(argv=None):
             json.dump(recs, fh, indent=1, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o))
     if opts.front:
         L += run_front(opts, os.path.join(fig_dir, "smooth_front"), os.path.join(json_dir, "smooth_front.json"))
+        if not opts.quick:
+            shutil.copy(os.path.join(json_dir, "smooth_front.json"), os.path.join(RESULTS, "smooth_front.json"))
     if opts.wait_pid:
         log(f"waiting for process {opts.wait_pid} to exit before writing {md} ...")
         while os.path.exists(f"/proc/{opts.wait_pid}"):
@@ -592,6 +600,48 @@ def main(argv=None):
     with open(md, "w") as fh:
         fh.write("\n".join(L))
     log(f"wrote {md}; total {time.time() - t0:.0f} s")
+
+
+class _Saved:
+    """A front point read back from smooth_front.json, with the fields plot_front/front_lines use."""
+
+    def __init__(self, ins, segments, v_ratio):
+        ok = ins is not None and np.isfinite(ins)
+        self.insensitivity = float(ins) if ok else float("nan")
+        self.constraint_residual = 0.0 if ok else float("inf")
+        self.segments, self.peak_velocity, self.duration = segments, v_ratio, 1.0
+
+
+def replot(opts):
+    """Section 4 again from the saved front (docs/results/smooth_front.json) and docs/results/pareto.json."""
+    src = os.path.join(RESULTS, "smooth_front.json")
+    with open(src) as fh:
+        data = json.load(fh)
+    grid = np.asarray(data["durations_Td"], float)
+    opts.front_step = float(grid[1] - grid[0]) if grid.size > 1 else opts.front_step
+    front = {(f["kind"], f["family"]): [_Saved(i, k, v) for i, k, v in
+                                         zip(f["insensitivity"], f["segments"], f["peak_velocity_ratio"])]
+             for f in data["fronts"]}
+    methods = thesis_methods(0.0, 0.05)
+    impulse, note = load_impulse_fronts()
+    fig_dir = os.path.join(RESULTS, "figures")
+    for kind in ("symmetric", "contiguous"):
+        plot_front(kind, grid, front, methods, impulse.get(kind, {}), note,
+                   os.path.join(fig_dir, f"smooth_front_{kind}.png"))
+    lines = front_lines(grid, front, methods, impulse, note, opts)
+    md = os.path.join(RESULTS, "mcprvpr.md")
+    old = open(md).read()
+    cut = old.find("## 4. The smooth-command front")
+    end = old.find("\nRun time of this invocation")
+    tail = old[end:] if end > cut >= 0 else ""
+    head = old[:cut] if cut >= 0 else old + "\n"
+    stamp = (f"(Section 4 rebuilt by `python experiments/mcprvpr.py --replot` on "
+             f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} from `docs/results/smooth_front.json`, the "
+             "saved optimisation of the invocation above, and the impulse fronts of `docs/results/pareto.json`.)")
+    with open(md, "w") as fh:
+        fh.write(head + "\n".join(lines + [stamp, ""]) + tail)
+    log(f"wrote {md}")
+    return 0
 
 
 if __name__ == "__main__":
