@@ -106,6 +106,17 @@ def front_record(front):
     return rec
 
 
+SEED_FAMILIES = {"positive": ("zv", "zvd", "zvdd", "zvddd", "ei", "ei2h", "ei3h")}
+
+
+def solver_seeds(family):
+    """Extra starts for the front: the named families *solved* by jshape.design.solve (times in T_d), never the
+    published fits or printed numbers.  Without them the multi-start misses the 2H-EI and 3H-EI basins by ~1e-4."""
+    from jshape.design import solve
+    omega = 2 * np.pi / np.sqrt(1 - ZETA**2)
+    return [solve(name, omega, ZETA, VTOL).shaper for name in SEED_FAMILIES.get(family, ())]
+
+
 def compute_front(family, kind, durations, cache, cache_only=False):
     path = os.path.join(cache, f"{family}_{kind}.json") if cache else None
     if path and os.path.exists(path):
@@ -118,7 +129,8 @@ def compute_front(family, kind, durations, cache, cache_only=False):
         print(f"[{family}/{kind}] not in the cache: skipped (--cache-only)", flush=True)
         return None
     t0 = time.perf_counter()
-    front = F.pareto_front(family, durations, VTOL, kind, zeta=ZETA, progress=True, on_fail="ignore")
+    front = F.pareto_front(family, durations, VTOL, kind, zeta=ZETA, progress=True, on_fail="ignore",
+                           seed_shapers=solver_seeds(family))
     rec = front_record(front)
     rec["wall_s"] = time.perf_counter() - t0
     if path:
@@ -220,7 +232,8 @@ def markdown(results, cat, args, wall):
          f"(vtol = {VTOL:.0%}, zeta = {ZETA}, durations in damped periods T_d; this invocation {wall:.0f} s, each "
          "front's own wall time in the summary, all on the shared, heavily loaded 2-core CPU machine).", "",
          "* **front**: best insensitivity found by `jshape.design.pareto_front` (batched multi-start, LP-seeded "
-         "starts, refinement), measured exactly by `jshape.insensitivity` (window r in (0, 2)); a shaper of "
+         "starts; for the positive family also the ZV..ZVDDD, EI, 2H-EI and 3H-EI shapers *solved* by "
+         "`jshape.design.solve` as seed shapers (`solver_seeds`); refinement), measured exactly by `jshape.insensitivity` (window r in (0, 2)); a shaper of "
          "duration <= D.",
          "* **bound**: certified upper bound on the insensitivity of *any* shaper of the family with duration <= D "
          "(any number of impulses at any times; for UM: any partial sum s(t) in [0, 1], the convex hull of all UM "

@@ -255,3 +255,22 @@ def test_bad_band_and_bound_input():
         F.insensitivity_bound("positive", 1.0, kind="total")
     with pytest.raises(ValueError, match="vtol"):
         F.insensitivity_bound("positive", 1.0, vtol=2.0)
+
+
+def test_seed_shapers_lift_the_front_to_the_seed(small_front):
+    """A solved shaper given as a seed is a candidate as it is: the front at D >= its duration is >= it exactly.
+    EI (3 impulses, 1 T_d) is measured independently by jshape.insensitivity on the catalog closed form; a PS seed
+    (negative amplitudes) is not a positive shaper and must be ignored."""
+    ei = S.ei(TWO_PI)
+    ref = float(jshape.insensitivity(ei, TWO_PI, 0.0, 0.05, "symmetric"))
+    f = F.pareto_front("positive", [0.5, 1.0], 0.05, "symmetric", bound=False, seed_shapers=[ei, S.ps_zv(TWO_PI)],
+                       **SMALL)
+    ins = np.asarray(f.insensitivity)
+    assert ins[1] >= ref - 1e-12
+    x = f.shaper(1)
+    assert in_family("positive", np.asarray(x.amplitudes), np.asarray(x.times))
+    # D = 0.5 T_d is shorter than EI: the seed does not apply there, the front is still ZV's
+    zv = float(jshape.insensitivity(S.zv(TWO_PI), TWO_PI, 0.0, 0.05, "symmetric"))
+    assert ins[0] == pytest.approx(zv, rel=1e-4)
+    with pytest.raises(ValueError, match="seed_shapers"):
+        F.pareto_front("positive", [1.0], seed_shapers=[(np.ones(2) / 2, np.array([0.0, 0.5]))])

@@ -52,7 +52,7 @@ import optax
 
 from ..types import Shaper, pytree_dataclass
 from ..vibration import pole
-from ..insensitivity import _insensitivity, _band_edges as _band_edges_kernel
+from ..insensitivity import _insensitivity, _band_edges as _band_edges_kernel, band_edges
 from .. import validation as _v
 
 _MAX_IMPULSES = 15
@@ -868,6 +868,35 @@ def _check_args(family, durations, vtol, kind, zeta, counts, seeds):
     return d, counts, seeds
 
 
+def _in_family(family, amps):
+    """Whether an amplitude sequence (summing to 1) belongs to ``family`` (eq. 2.8/2.10, 2.25, 2.27)."""
+    amps = np.asarray(amps, dtype=float)
+    if family == "positive":
+        return bool(np.all(amps >= -1e-12))
+    if family == "ps":
+        return bool(np.all(np.abs(np.cumsum(amps)) <= 1.0 + 1e-9))
+    return bool(len(amps) % 2 == 1 and np.allclose(np.abs(amps), 1.0) and np.all(amps[1:] * amps[:-1] < 0))
+
+
+def _start_rows(family, kind, seed_shapers, durations, zeta, vtol, n_max):
+    """(duration index, _theta_from tuple) for every admissible user start and duration D >= its span."""
+    rows = []
+    omega = 2.0 * np.pi / np.sqrt(1.0 - zeta**2)  # times in T_d  <=>  modelled omega with T_d = 1
+    for sh in seed_shapers:
+        a, t = np.asarray(sh.amplitudes, dtype=float), np.asarray(sh.times, dtype=float)
+        order = np.argsort(t, kind="stable")
+        a, t = a[order], t[order] - t[order][0]
+        if not (1 < len(a) <= n_max and _in_family(family, a) and abs(a.sum() - 1.0) < 1e-9):
+            continue
+        lo, hi = (float(v) for v in band_edges(Shaper(jnp.asarray(a), jnp.asarray(t)), omega, zeta, vtol))
+        if hi <= lo:
+            continue
+        for i, D in enumerate(durations):
+            if t[-1] <= D + 1e-9:
+                rows.append((i, _theta_from(family, a, t, D, n_max, kind, lo, hi)))
+    return rows
+
+
 def _random_starts(key, family, kind, counts, n_max, durations, seeds):
     rows = [(n, d) for n in counts for d in durations for _ in range(seeds)]
     k1, k2 = jax.random.split(jax.random.PRNGKey(key))
@@ -895,7 +924,7 @@ def _stack_theta(thetas):
 
 def pareto_front(family, durations=None, vtol=0.05, kind="symmetric", *, zeta=0.0, counts=None, seeds=1,
                  bound=True, on_fail="warn", key=0, progress=False, n_first=200, n_out=5, n_in=60,
-                 polish_steps=4):
+                 polish_steps=4, seed_shapers=()):
     """Insensitivity-duration front of a shaper family, with certified upper bounds (issue 3).
 
     For each duration D (in damped periods T_d; default 0.30, 0.35, ..., 2.50)
@@ -926,6 +955,14 @@ def pareto_front(family, durations=None, vtol=0.05, kind="symmetric", *, zeta=0.
         3. A ratchet polish on the exact insensitivity (IFT gradient, steps kept
            only if they improve it), then the monotone envelope over D (a
            shaper of duration <= D' <= D is admissible at D).
+    ``seed_shapers``
+        optional extra starting shapers (:class:`~jshape.Shaper` with times in
+        damped periods T_d, e.g. ``design.solve("ei2h", 2*pi/sqrt(1-zeta**2),
+        zeta, vtol).shaper``): each is optimised, like the LP seeds, at every
+        duration D >= its own duration, when it belongs to the family and has
+        at most max(counts) impulses.  The multi-start alone can miss the basin
+        of a multi-hump EI shaper by ~1e-4 relative; solver-made starts close it
+        without using any published number.
     ``on_fail``
         "warn" (default), "raise" or "ignore" when a point did not converge or
         is not certified within 1 % of its bound.
@@ -940,6 +977,9 @@ def pareto_front(family, durations=None, vtol=0.05, kind="symmetric", *, zeta=0.
     vtol, zeta = float(vtol), float(zeta)
     if bound:
         _linprog()  # fail fast (before the multi-start) when the optional SciPy is missing
+    for k, sh in enumerate(seed_shapers):
+        if not isinstance(sh, Shaper):
+            raise ValueError(f"seed_shapers[{k}]={sh!r} is invalid: allowed values are jshape.Shaper instances")
     n_max = max(counts)
     say = functools.partial(print, flush=True) if progress else (lambda *a, **k: None)
     t0 = time.perf_counter()
@@ -996,6 +1036,30 @@ def pareto_front(family, durations=None, vtol=0.05, kind="symmetric", *, zeta=0.
                                "ins": float(ins2[j]), "closed": bool(closed2[j])}
             say(f"[{family}/{kind}] {len(seed_rows)} LP-seeded starts, {gained} improved the front "
                 f"({time.perf_counter() - t0:.0f} s)")
+
+    # ---- 2b. user-supplied starting shapers (e.g. solved by jshape.design.solve)
+    extra = _start_rows(family, kind, seed_shapers, d, zeta, vtol, n_max)
+    if extra:
+        b1 = len(d) * per   # pad to the multi-start batch: same shapes, no recompilation
+        extra = extra * (b1 // len(extra)) + extra[: b1 % len(extra)] if len(extra) < b1 else extra
+        th = _stack_theta([r[1][:3] for r in extra])
+        n_a = jnp.asarray([r[1][3] for r in extra])
+        dd = jnp.asarray([d[r[0]] for r in extra], dtype=float)
+        h0 = jnp.asarray([0.98 * r[1][4] for r in extra])
+        st = (th, n_a, h0, jnp.full(len(extra), 0.003), dd)
+        b2, ins2, _, closed2, _ = _run(family, kind, zeta, vtol, st, *statics)
+        # the seed itself, unoptimised, is a candidate too (the optimiser may leave a sharp optimum's basin)
+        ins0, _ = _exact(th, n_a, dd, jnp.asarray(zeta), jnp.asarray(vtol), family, kind)
+        ins0 = np.asarray(ins0)
+        gained = 0
+        for j, (i, _) in enumerate(extra):
+            for theta, value, closed_j in ((tuple(np.asarray(b[j]) for b in b2), float(ins2[j]), bool(closed2[j])),
+                                           (tuple(np.asarray(b[j]) for b in th), float(ins0[j]), True)):
+                if value > cand[i]["ins"]:
+                    gained += 1
+                    cand[i] = {"theta": theta, "n": int(n_a[j]), "ins": value, "closed": closed_j}
+        say(f"[{family}/{kind}] {len(extra)} seed shapers, {gained} improved the front "
+            f"({time.perf_counter() - t0:.0f} s)")
 
     # ---- 3. refine the winners (_K_REFINE samples, temperature 1e-6, secant target vtol (1 - 1e-6)), ratchet polish,
     #         monotone envelope
