@@ -922,6 +922,35 @@ def _stack_theta(thetas):
     return tuple(jnp.stack([jnp.asarray(t[i], float) for t in thetas]) for i in range(3))
 
 
+def _try_starts(rows, cand, durations, batch, family, kind, zeta, vtol, statics, keep_start=False):
+    """Optimise extra starts ``rows`` [(duration index, _theta_from tuple)] and keep those that beat ``cand``.
+
+    Rows are padded (repeated) to the multi-start ``batch`` so the compiled kernel is reused.  With
+    ``keep_start`` the start itself, unoptimised, is a candidate too (the optimiser may leave a sharp optimum's
+    basin, as for 2H-EI).  Updates ``cand`` in place; returns how many durations improved.
+    """
+    n = len(rows)
+    padded = rows * (batch // n) + rows[: batch % n] if n < batch else rows
+    th = _stack_theta([r[1][:3] for r in padded])
+    n_a = jnp.asarray([r[1][3] for r in padded])
+    dd = jnp.asarray([durations[r[0]] for r in padded], dtype=float)
+    h0 = jnp.asarray([0.98 * r[1][4] for r in padded])
+    st = (th, n_a, h0, jnp.full(len(padded), 0.003), dd)
+    b2, ins2, _, closed2, _ = _run(family, kind, zeta, vtol, st, *statics)
+    options = [(b2, np.asarray(ins2), np.asarray(closed2))]
+    if keep_start:
+        ins0, _ = _exact(th, n_a, dd, jnp.asarray(zeta), jnp.asarray(vtol), family, kind)
+        options.append((th, np.asarray(ins0), np.ones(len(padded), bool)))
+    improved = set()
+    for j, (i, _) in enumerate(rows):
+        for theta, ins, closed in options:
+            if ins[j] > cand[i]["ins"]:
+                improved.add(i)
+                cand[i] = {"theta": tuple(np.asarray(b[j]) for b in theta), "n": int(n_a[j]),
+                           "ins": float(ins[j]), "closed": bool(closed[j])}
+    return len(improved)
+
+
 def pareto_front(family, durations=None, vtol=0.05, kind="symmetric", *, zeta=0.0, counts=None, seeds=1,
                  bound=True, on_fail="warn", key=0, progress=False, n_first=200, n_out=5, n_in=60,
                  polish_steps=4, seed_shapers=()):
@@ -1018,47 +1047,15 @@ def pareto_front(family, durations=None, vtol=0.05, kind="symmetric", *, zeta=0.
             say(f"[{family}/{kind}] D={D:.3f}: multi-start {cand[i]['ins']:.4f}, bound {b:.4f} "
                 f"({lp.n_lp} LPs, {time.perf_counter() - t0:.0f} s)")
         if seed_rows:
-            # pad to the multi-start batch when that at most doubles the work: same shapes, no recompilation
-            b1 = len(d) * per
-            rows = seed_rows * (b1 // len(seed_rows)) + seed_rows[: b1 % len(seed_rows)] \
-                if len(seed_rows) < b1 <= 2 * len(seed_rows) else seed_rows
-            th = _stack_theta([s[1][:3] for s in rows])
-            n_a = jnp.asarray([s[1][3] for s in rows])
-            dd = jnp.asarray([d[s[0]] for s in rows], dtype=float)
-            h0 = jnp.asarray([0.98 * s[1][4] for s in rows])
-            st = (th, n_a, h0, jnp.full(len(rows), 0.003), dd)
-            b2, ins2, _, closed2, _ = _run(family, kind, zeta, vtol, st, *statics)
-            gained = 0
-            for j, (i, _) in enumerate(seed_rows):
-                if ins2[j] > cand[i]["ins"]:
-                    gained += 1
-                    cand[i] = {"theta": tuple(np.asarray(b[j]) for b in b2), "n": int(n_a[j]),
-                               "ins": float(ins2[j]), "closed": bool(closed2[j])}
+            gained = _try_starts(seed_rows, cand, d, len(d) * per, family, kind, zeta, vtol, statics)
             say(f"[{family}/{kind}] {len(seed_rows)} LP-seeded starts, {gained} improved the front "
                 f"({time.perf_counter() - t0:.0f} s)")
 
-    # ---- 2b. user-supplied starting shapers (e.g. solved by jshape.design.solve)
+    # ---- 2b. seed shapers (e.g. solved by jshape.design.solve): starts, and candidates as they are
     extra = _start_rows(family, kind, seed_shapers, d, zeta, vtol, n_max)
     if extra:
-        b1 = len(d) * per   # pad to the multi-start batch: same shapes, no recompilation
-        extra = extra * (b1 // len(extra)) + extra[: b1 % len(extra)] if len(extra) < b1 else extra
-        th = _stack_theta([r[1][:3] for r in extra])
-        n_a = jnp.asarray([r[1][3] for r in extra])
-        dd = jnp.asarray([d[r[0]] for r in extra], dtype=float)
-        h0 = jnp.asarray([0.98 * r[1][4] for r in extra])
-        st = (th, n_a, h0, jnp.full(len(extra), 0.003), dd)
-        b2, ins2, _, closed2, _ = _run(family, kind, zeta, vtol, st, *statics)
-        # the seed itself, unoptimised, is a candidate too (the optimiser may leave a sharp optimum's basin)
-        ins0, _ = _exact(th, n_a, dd, jnp.asarray(zeta), jnp.asarray(vtol), family, kind)
-        ins0 = np.asarray(ins0)
-        gained = 0
-        for j, (i, _) in enumerate(extra):
-            for theta, value, closed_j in ((tuple(np.asarray(b[j]) for b in b2), float(ins2[j]), bool(closed2[j])),
-                                           (tuple(np.asarray(b[j]) for b in th), float(ins0[j]), True)):
-                if value > cand[i]["ins"]:
-                    gained += 1
-                    cand[i] = {"theta": theta, "n": int(n_a[j]), "ins": value, "closed": closed_j}
-        say(f"[{family}/{kind}] {len(extra)} seed shapers, {gained} improved the front "
+        gained = _try_starts(extra, cand, d, len(d) * per, family, kind, zeta, vtol, statics, keep_start=True)
+        say(f"[{family}/{kind}] {len(extra)} seed-shaper starts, {gained} improved the front "
             f"({time.perf_counter() - t0:.0f} s)")
 
     # ---- 3. refine the winners (_K_REFINE samples, temperature 1e-6, secant target vtol (1 - 1e-6)), ratchet polish,
