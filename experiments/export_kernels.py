@@ -3,7 +3,9 @@
     python experiments/export_kernels.py
 
 Run after changing any source a kernel depends on (tests/test_exported.py fails until then).  Exports are
-lowered for the CPU at the shapes the library calls them with.
+lowered for the CPU at the shapes the library calls them with: the family kernels at their two size tiers, the
+convex path's shape-keyed kernels (jshape._exported.ShapeKeyed) at every argument structure met by the workloads in
+:func:`convex_workloads` (the README's and the tutorial's problems, and the fronts of every family).
 """
 import sys
 import time
@@ -15,10 +17,36 @@ from jshape import _exported
 from jshape.design import recipes as R
 
 
+def convex_workloads():
+    """Typical composed problems and fronts, run once with recording on."""
+    from jshape import design
+    from jshape.design import Problem, solve_problem
+    from jshape.design import constraints as C
+
+    two = Problem(None, (C.UnitSum(), C.Positive(), C.Band(0.95, 1.05, mode=0), C.Band(0.95, 1.05, mode=1)))
+    solve_problem(two, 2 * np.pi, zeta=[0.05, 0.02], ratio=[1.0, 3.2])
+    for n in (None, 5):
+        solve_problem(Problem(n, (C.UnitSum(), C.Band(0.7, 1.3, 33), C.Positive(), C.Ordered())), 2 * np.pi)
+    for fam in ("positive", "ps", "um"):
+        for kind in ("symmetric", "contiguous"):
+            design.pareto_front(fam, [0.5, 1.0, 1.5, 2.0], vtol=0.05, kind=kind, on_fail="ignore")
+            print(f"  front {fam} {kind}", file=sys.stderr)
+
+
 def main():
     t0 = time.perf_counter()
+    for old in _exported.manifest().copy():
+        if _exported.manifest()[old].get("kernel"):
+            (_exported._DIR / _exported.manifest()[old]["file"]).unlink(missing_ok=True)
+            del _exported.manifest()[old]
     for name, fn, args in R.export_examples():
         path = _exported.write(name, fn, args, R._kernel_sources())
+        print(f"wrote {path} ({path.stat().st_size} bytes, {time.perf_counter() - t0:.1f} s)", file=sys.stderr)
+    _exported.RECORDING = recorded = {}
+    convex_workloads()
+    _exported.RECORDING = None
+    for key, (kernel, tree, leaves, static) in sorted(recorded.items()):
+        path = _exported.write_recorded(key, kernel, tree, leaves, static)
         print(f"wrote {path} ({path.stat().st_size} bytes, {time.perf_counter() - t0:.1f} s)", file=sys.stderr)
 
 

@@ -24,6 +24,7 @@ import os
 from pathlib import Path
 
 import jax
+import numpy as np
 
 _DIR = Path(__file__).with_name("kernels")
 _MANIFEST = _DIR / "manifest.json"
@@ -102,4 +103,79 @@ def write(name, fn, args, sources):
                  "inputs": [f"{a.dtype}{list(a.shape)}" for a in args]}
     _MANIFEST.write_text(json.dumps(man, indent=1, sort_keys=True) + "\n")
     _LOADED.pop(name, None)
+    return path
+
+
+# ----------------------------------------------------------------------------- shape-keyed kernels
+#: Set to a dict by the build script: every concrete call of a :class:`ShapeKeyed` kernel records its key there.
+RECORDING = None
+#: Every shape-keyed kernel by name (the build script and tests/test_exported.py walk it).
+KERNELS = {}
+_MISSING = object()
+
+
+class ShapeKeyed:
+    """A jitted kernel that runs a shipped export when one was recorded for the call's argument structure.
+
+    Kernels whose shapes come from bucketed padding (the convex path's KKT
+    Newton, its curve scan and reduced costs) meet only a few argument
+    structures in practice.  The build script runs typical workloads with
+    :data:`RECORDING` set, then exports each structure met (``NAME-KEY``, KEY a
+    hash of the pytree structure with its static metadata, the leaves' shapes and
+    dtypes and the static arguments).  At run time a concrete call whose key is
+    in the manifest with a current fingerprint runs the export (no tracing);
+    anything else -- a new structure, tracers, a stale export -- runs the jitted
+    function, with the same results (tests/test_exported.py checks both).
+    ``sources`` is a zero-argument function returning what the program is built
+    from (see :func:`source_hash`).
+    """
+
+    def __init__(self, name, fn, sources, static_argnames=()):
+        self.name, self.fn, self.sources_fn = name, fn, sources
+        self.static_argnames = tuple(static_argnames)
+        self.jitted = jax.jit(fn, static_argnames=static_argnames)
+        self._exports = {}
+        KERNELS[name] = self
+
+    def sources(self):
+        return self.sources_fn()
+
+    def key(self, args, static):
+        leaves, tree = jax.tree_util.tree_flatten(args)
+        sig = repr((str(tree), [(tuple(getattr(x, "shape", ())), _dtype(x)) for x in leaves], sorted(static.items())))
+        return leaves, tree, f"{self.name}-{hashlib.sha256(sig.encode()).hexdigest()[:16]}"
+
+    def flat(self, tree, static):
+        """The kernel on flat leaves, returning flat leaves (the exported form)."""
+        def run(*xs):
+            return tuple(jax.tree_util.tree_leaves(self.fn(*jax.tree_util.tree_unflatten(tree, xs), **static)))
+        return run
+
+    def __call__(self, *args, **static):
+        leaves, tree, key = self.key(args, static)
+        if any(isinstance(x, jax.core.Tracer) for x in leaves):
+            return self.jitted(*args, **static)
+        if RECORDING is not None:
+            RECORDING.setdefault(key, (self, tree, [np.asarray(x) for x in leaves], static))
+        fn = self._exports.get(key, _MISSING)
+        if fn is _MISSING:
+            fn = self._exports[key] = load(key, self.sources()) if manifest().get(key) else None
+        if fn is None:
+            return self.jitted(*args, **static)
+        out = fn(*[x if isinstance(x, jax.Array) else np.asarray(x) for x in leaves])
+        return out[0] if manifest()[key].get("single") else tuple(out)
+
+
+def _dtype(x):
+    return np.asarray(x).dtype.name if not isinstance(x, jax.Array) else x.dtype.name
+
+
+def write_recorded(key, kernel, tree, leaves, static):
+    """Export one recorded structure of a :class:`ShapeKeyed` kernel (build script)."""
+    out = jax.eval_shape(kernel.fn, *jax.tree_util.tree_unflatten(tree, leaves), **static)
+    path = write(key, kernel.flat(tree, static), leaves, kernel.sources())
+    man = manifest()
+    man[key]["single"] = not isinstance(out, tuple)
+    man[key]["kernel"] = kernel.name
+    _MANIFEST.write_text(json.dumps(man, indent=1, sort_keys=True) + "\n")
     return path

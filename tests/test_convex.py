@@ -1,7 +1,7 @@
 """Composed convex design problems (issue 8): each row of the issue's table against an independent LP.
 
-The independent reference in every test is a SciPy HiGHS linear program written
-here, from eq. 2.6 directly: impulse amplitudes on a uniform time grid in
+The independent reference in every test is a SciPy HiGHS linear program
+(tests/helpers/reference_lp.py, shared with experiments/composed.py), from eq. 2.6 directly: impulse amplitudes on a uniform time grid in
 [0, D], |P(lam)| <= vtol at dense band samples imposed as an *inner* polygon of
 16 half-planes (so the grid shaper it returns is feasible at the samples), unit
 sum, A >= 0, and bisection on D.  It owes nothing to jshape's own LP (other
@@ -13,7 +13,8 @@ the duration of any shaper that is really feasible (checked densely in NumPy).
 Every jshape shaper is re-checked with the NumPy eq. 2.6 of conftest.
 """
 import dataclasses
-import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -26,62 +27,22 @@ from jshape.design import Problem, solve_problem
 from conftest import numpy_vibration
 
 scipy_optimize = pytest.importorskip("scipy.optimize")
-
-OMEGA = 2 * np.pi  # T0 = 1 s: durations in seconds are durations in T0
+sys.path.insert(0, str(Path(__file__).resolve().parent / "helpers"))
+from reference_lp import OMEGA, poles, reference_min_duration  # noqa: E402
+from reference_lp import max_band_v as _max_band_v  # noqa: E402
 
 
 # ----------------------------------------------------------------------------- the independent LP
-def poles(ratio, zeta, r):
-    w = OMEGA * ratio * np.asarray(r, float)
-    z = np.asarray(zeta, float)
-    return w * z + 1j * w * np.sqrt(1 - z**2)
-
-
-def reference_min_duration(lams, zero_lams=(), vtol=0.05, m=300, P=16, d_hi=3.0, iters=22):
-    """Shortest feasible grid shaper: |sum A_j e^{lam (t_j - D)}| <= vtol at the poles ``lams`` (inner polygon),
-    sum A_j t_j^k e^{lam t_j} = 0 for (lam, k) in ``zero_lams``, A >= 0, sum 1 -- bisection on D."""
-    th = 2 * np.pi * np.arange(P) / P
-    lams = np.asarray(lams, complex)
-
-    def feasible(D):
-        t = np.linspace(0.0, D, m + 1)
-        E = np.exp(np.outer(lams, t) - (lams.real * D)[:, None])
-        A_ub = (np.exp(-1j * th)[None, :, None] * E[:, None, :]).real.reshape(-1, t.size)
-        b_ub = np.full(A_ub.shape[0], vtol * math.cos(math.pi / P))
-        eq = [np.ones(t.size)]
-        for lam, k in zero_lams:
-            row = (t / D) ** k * np.exp(lam * t - lam.real * D)
-            eq += [row.real, row.imag]
-        b_eq = np.zeros(len(eq))
-        b_eq[0] = 1.0
-        res = scipy_optimize.linprog(np.zeros(t.size), A_ub=A_ub if lams.size else None,
-                                     b_ub=b_ub if lams.size else None, A_eq=np.asarray(eq), b_eq=b_eq,
-                                     bounds=[(0, None)] * t.size, method="highs")
-        return (res.status == 0), t, (res.x if res.status == 0 else None)
-
-    lo, hi = 0.05, d_hi
-    assert feasible(hi)[0]
-    for _ in range(iters):
-        mid = 0.5 * (lo + hi)
-        if feasible(mid)[0]:
-            hi = mid
-        else:
-            lo = mid
-    ok, t, x = feasible(hi)
-    return hi, t[x > 1e-12], x[x > 1e-12]
-
 
 def max_band_v(A, t, ratio, zeta, lo, hi, n=20001):
-    """max of eq. 2.6 (C, S of eq. 2.7 written out) over n frequency ratios of [lo, hi]; conftest's scalar
-    numpy_vibration is checked against it at the maximum."""
-    A, t = np.asarray(A, float), np.asarray(t, float)
-    w = OMEGA * ratio * np.linspace(lo, hi, n)[:, None]
-    wd = w * math.sqrt(1 - zeta**2)
-    e = A * np.exp(zeta * w * (t - t.max()))
-    v = np.hypot(np.sum(e * np.cos(wd * t), axis=1), np.sum(e * np.sin(wd * t), axis=1)) / abs(A.sum())
-    i = int(np.argmax(v))
-    assert abs(v[i] - numpy_vibration(A, t, float(w[i, 0]), zeta)) <= 1e-14
-    return float(v[i])
+    """The reference's dense maximum of eq. 2.6, cross-checked at a sample against conftest's scalar
+    numpy_vibration (a second, separate NumPy evaluation)."""
+    v = _max_band_v(A, t, ratio, zeta, lo, hi, n)
+    r = 0.5 * (lo + hi)
+    w = OMEGA * ratio * r
+    a, tt = np.asarray(A, float), np.asarray(t, float)
+    assert abs(_max_band_v(a, tt, ratio, zeta, r, r, 1) - numpy_vibration(a, tt, w, zeta)) <= 1e-14
+    return v
 
 
 def check_shaper(res, bands):

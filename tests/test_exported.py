@@ -30,3 +30,44 @@ def test_exported_and_traced_kernels_agree():
     for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
         np.testing.assert_allclose(np.asarray(x, float), np.asarray(y, float), rtol=1e-12, atol=1e-14)
     assert np.all(np.asarray(a[0].converged))
+
+
+def test_shape_keyed_convex_kernels_are_current():
+    """Every export of the convex path's shape-keyed kernels (KKT Newton, curve scan, reduced cost) has the
+    fingerprint of today's code; fails after an edit: re-run experiments/export_kernels.py."""
+    from jshape.design import convex  # noqa: F401  (registers the kernels)
+
+    entries = {k: v for k, v in _exported.manifest().items() if v.get("kernel")}
+    assert {v["kernel"] for v in entries.values()} == {"kkt_newton", "scan_curves", "reduced_cost"}
+    for key, entry in entries.items():
+        kernel = _exported.KERNELS[entry["kernel"]]
+        assert entry["sources"] == _exported.source_hash(kernel.sources()), \
+            f"stale export {key}: run experiments/export_kernels.py"
+
+
+def test_shape_keyed_export_runs_and_agrees_with_the_jitted_kernel():
+    """A convex solve whose KKT structures were exported runs them (no tracing of the KKT Newton) and gives the
+    result of the jitted kernels bit for bit; its answer is checked independently in tests/test_convex.py."""
+    from jshape.design import Problem, solve_problem
+    from jshape.design import constraints as C
+
+    p = Problem(None, (C.UnitSum(), C.Band(0.7, 1.3, 33), C.Positive(), C.Ordered()))
+    kernels = [_exported.KERNELS[name] for name in ("kkt_newton", "scan_curves", "reduced_cost")]
+    used = []
+    saved = _exported.RECORDING
+    _exported.RECORDING = rec = {}
+    try:
+        a = solve_problem(p, 2 * np.pi, 0.0, 0.05)
+    finally:
+        _exported.RECORDING = saved
+    used = [key for key in rec if _exported.manifest().get(key)]
+    assert any(key.startswith("kkt_newton-") for key in used), "the README's band problem should hit an export"
+    for k in kernels:  # the same solve with every export switched off: the jitted kernels
+        k._saved, k._exports = k._exports, {key: None for key in rec}
+    try:
+        b = solve_problem(p, 2 * np.pi, 0.0, 0.05)
+    finally:
+        for k in kernels:
+            k._exports = k._saved
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_allclose(np.asarray(x, float), np.asarray(y, float), rtol=1e-12, atol=1e-14)

@@ -294,17 +294,17 @@ def test_negative_fronts_beyond_one_and_a_half_periods_within_one_percent(family
 
 
 def test_front_value_is_differentiable_under_jit_and_grad():
-    """Issue 8: the front's optimum value under jax.grad (the width-mode KKT's implicit derivative) against central
-    differences of concrete fronts, and under jax.jit equal to the concrete value."""
+    """Issue 8: the front's optimum value under jax.jit(jax.value_and_grad) (the width-mode KKT's implicit
+    derivative): the value equals the concrete front's, and the gradient's directional derivative along
+    d = (1, 0.37) equals a central difference of concrete fronts (four fronts in all: the suite's budget)."""
     import jax
 
     def value(v, z):
         return F.pareto_front("positive", [1.0], v, zeta=z, search="lp").insensitivity[0]
 
-    gv, gz = jax.grad(value, argnums=(0, 1))(0.05, 0.05)
-    h = 1e-5
-    fv = (float(value(0.05 + h, 0.05)) - float(value(0.05 - h, 0.05))) / (2 * h)
-    fz = (float(value(0.05, 0.05 + h)) - float(value(0.05, 0.05 - h))) / (2 * h)
-    np.testing.assert_allclose([float(gv), float(gz)], [fv, fz], rtol=1e-5)
-    assert abs(fv) > 1.0 and abs(fz) > 0.1
-    np.testing.assert_allclose(float(jax.jit(value)(0.05, 0.05)), float(value(0.05, 0.05)), rtol=1e-12)
+    val, (gv, gz) = jax.jit(jax.value_and_grad(value, argnums=(0, 1)))(0.05, 0.05)
+    np.testing.assert_allclose(float(val), float(value(0.05, 0.05)), rtol=1e-12)
+    h, d = 1e-5, (1.0, 0.37)
+    fd = (float(value(0.05 + h * d[0], 0.05 + h * d[1])) - float(value(0.05 - h * d[0], 0.05 - h * d[1]))) / (2 * h)
+    np.testing.assert_allclose(float(gv) * d[0] + float(gz) * d[1], fd, rtol=1e-5)
+    assert abs(float(gv)) > 1.0 and abs(float(gz)) > 0.1 and abs(fd) > 0.1

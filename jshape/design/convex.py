@@ -48,6 +48,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import _exported
 from ..types import pytree_dataclass
 from . import constraints as C
 from .certificates import Terms, _linprog, band_samples, family_minimum
@@ -607,8 +608,7 @@ def _initial_multipliers(km, y, data, ctx):
     return jnp.concatenate([x, lam])
 
 
-@functools.partial(jax.jit, static_argnames=("max_iter",))
-def _kkt_newton(km, y0, data, ctx, max_iter=400):
+def _kkt_newton_fn(km, y0, data, ctx, max_iter=400):
     """Levenberg-Marquardt on the KKT system from ``y0`` (multipliers re-initialised by least squares)."""
     from .solver import lm_solve
 
@@ -617,8 +617,7 @@ def _kkt_newton(km, y0, data, ctx, max_iter=400):
     return y, res, it
 
 
-@jax.jit
-def _scan_curves(km, a, s, act, last, ctx, grid):
+def _scan_curves_fn(km, a, s, act, last, ctx, grid):
     """(W(u) - bound(u)) on ``grid`` (in [0, 1], mapped to each curve's [lo, hi]) for every curve: [C, G]."""
     aa = jnp.where(act, a, 0.0)
     dt = jnp.where(act, s - s[last], 0.0)
@@ -633,8 +632,7 @@ def _scan_curves(km, a, s, act, last, ctx, grid):
     return jnp.stack(out) if out else jnp.zeros((0, grid.shape[0]))
 
 
-@jax.jit
-def _reduced_cost(km, y, data, ctx, tgrid):
+def _reduced_cost_fn(km, y, data, ctx, tgrid):
     """d L / d(amplitude of an extra impulse at time tau) for tau on ``tgrid`` (positive rule: must be >= 0)."""
     N, T = data.act.shape[0], data.touch_act.shape[0]
     a, s, u, h, lz, lsum, nu, kap, lD = _split(y, N, T, km.n_zero)
@@ -651,6 +649,23 @@ def _reduced_cost(km, y, data, ctx, tgrid):
         return jax.grad(L)(jnp.zeros(()))
 
     return jax.vmap(dL)(tgrid)
+
+
+def _kernel_sources():
+    """What the convex path's kernels are built from (an edit to any makes their shipped exports stale)."""
+    from .solver import lm_solve
+
+    return (_kkt_newton_fn, _scan_curves_fn, _reduced_cost_fn, _initial_multipliers, kkt_residual, _parts,
+            _curve_values, _split, _n_primal, _fn_curves, convex_blocks, KernelModel, KKTData, C.mode_pole,
+            C.Context, lm_solve)
+
+
+#: The KKT Newton, curve scan and reduced-cost kernels: jitted, and exported ahead of time for the argument
+#: structures typical problems meet (jshape/_exported.py :class:`~jshape._exported.ShapeKeyed`; rebuilt by
+#: experiments/export_kernels.py), so a fresh process skips their tracing (~2-8 s for the KKT Newton).
+_kkt_newton = _exported.ShapeKeyed("kkt_newton", _kkt_newton_fn, _kernel_sources, static_argnames=("max_iter",))
+_scan_curves = _exported.ShapeKeyed("scan_curves", _scan_curves_fn, _kernel_sources)
+_reduced_cost = _exported.ShapeKeyed("reduced_cost", _reduced_cost_fn, _kernel_sources)
 
 
 # ============================================================================ the host active-set loop
