@@ -15,6 +15,7 @@ segment rate R is handled without a 0/0.
 """
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -242,6 +243,61 @@ class TrigSegments(_Command):
         a = -self.c1 * R * jnp.sin(R * uc) + self.c2 * R * jnp.cos(R * uc)
         return jnp.sum(jnp.where(inside, a, 0.0), axis=-1)
 
+    def _uniform_surface(self, w0, dw, zetas, n, block, zeta_batch):
+        """V on the uniform grid omega_k = w0 + k dw (k < n) for each zeta (:func:`jshape.sensitivity_surface`)."""
+        return _trig_uniform_surface(self, w0, dw, zetas, n, block, zeta_batch)
+
+
+_SURFACE_SERIES = 1e-3  # |mu d| below this: the 5-term series of d phi1(mu d) (truncation < 2e-18)
+
+
+@functools.partial(jax.jit, static_argnames=("n", "block", "zeta_batch"))
+def _trig_uniform_surface(tr, w0, dw, zetas, n, block, zeta_batch):
+    """Residual vibration of trigonometric segments on a uniform omega grid: factorised boundary exponentials.
+
+    Segment k's integral is a sum of three terms int_0^d e^{mu u} du e^{lam s_k}, mu = lam, lam + iR, lam - iR,
+    each (e^{lam (s_k + d_k)} e^{i m R d_k} - e^{lam s_k}) / mu: only the exponentials at the 2K segment
+    boundaries are needed, and with the e^{-Re(lam) tau} of eq. 2.6 folded in (exp(omega g), g = c t - zeta
+    tau, c = zeta + i sqrt(1 - zeta^2), modulus <= 1) they factorise on the grid like the shaper kernel's
+    (D7): exp(omega_(a B + b) g) = exp(omega_(a B) g) exp(omega_b g), 2 sqrt(n) exponentials per boundary
+    instead of n.  Where |mu d| < 1e-3 (an undamped mode at a segment's rate) the 0/0-free series
+    d (1 + z/2 + z^2/6 + z^3/24 + z^4/120), z = mu d, replaces the difference quotient.  No transcendental
+    per grid point remains: products, three complex divisions per segment.
+    """
+    starts, d, R = tr.starts, tr.durations, tr.rates
+    c0, c1, c2 = tr.c0, tr.c1, tr.c2
+    K = d.shape[-1]
+    tau = starts[-1] + d[-1]
+    times = jnp.concatenate([starts, starts + d])
+    dist = jnp.sum(c0 * d + c1 * _sin_over(R, d) + c2 * _one_minus_cos_over(R, d))
+    a_count = -(-n // block)
+    a_w = w0 + jnp.arange(a_count) * (block * dw)
+    b_w = jnp.arange(block) * dw
+    omegas = w0 + jnp.arange(n) * dw
+    rot = jnp.exp(1j * R * d)
+    modes = ((c0 + 0j, 0.0, jnp.ones_like(rot)), (0.5 * (c1 - 1j * c2), 1.0, rot),
+             (0.5 * (c1 + 1j * c2), -1.0, jnp.conj(rot)))
+
+    def one(z):
+        c = jax.lax.complex(z, jnp.sqrt(1.0 - z * z))
+        g = c * times - z * tau
+        E = (jnp.exp(a_w[:, None, None] * g) * jnp.exp(b_w[None, :, None] * g)).reshape(-1, 2 * K)[:n]
+        Es, Ee = E[:, :K], E[:, K:]
+        lam = (omegas * c)[:, None]
+        P = 0.0
+        lr, li = jnp.real(lam), jnp.imag(lam)
+        for coef, m, r in modes:
+            mi = li + m * R
+            m2 = lr * lr + mi * mi
+            small = m2 * (d * d) < _SURFACE_SERIES**2
+            inv = jax.lax.complex(lr, -mi) / jnp.where(small, 1.0, m2)  # 1 / mu by one real division
+            q = jax.lax.complex(lr, mi) * d
+            ser = Es * d * (1.0 + q * (0.5 + q * (1.0 / 6.0 + q * (1.0 / 24.0 + q / 120.0))))
+            P = P + coef * jnp.where(small, ser, (Ee * r - Es) * inv)
+        return jnp.abs(jnp.sum(P, axis=-1)) / jnp.abs(dist)
+
+    return jax.lax.map(one, zetas, batch_size=zeta_batch)
+
 
 def cprvpr_excursions(distance, duration, omega, zeta=0.0):
     """Excursion distances (L1, L2, L3) of eq. 2.34 for zero residual vibration.
@@ -426,6 +482,30 @@ import functools  # noqa: E402
 import numpy as np  # noqa: E402  (Python-layer validation only)
 
 
+def _eager_jit(fun=None, *, static_argnames=()):
+    """jit for eager calls, inline under an outer trace.
+
+    Called eagerly, the kernel runs as one compiled program (one compilation per shape instead of one per
+    primitive).  Called with tracers (inside a user's jit / vmap / grad, or the optimiser's kernels) it is plain
+    Python, so the outer trace sees its primitives directly: no nested jit equations for vmap / grad / scan to
+    transform one by one (issue 9: ~100 nested wrappers under three vmaps and value_and_grad cost seconds of
+    tracing).
+    """
+    if fun is None:
+        return functools.partial(_eager_jit, static_argnames=static_argnames)
+    jitted = jax.jit(fun, static_argnames=static_argnames)
+
+    @functools.wraps(fun)
+    def call(*args, **kwargs):
+        if _v.is_traced((args, kwargs)):
+            return fun(*args, **kwargs)
+        return jitted(*args, **kwargs)
+
+    call.jitted = jitted
+    return call
+
+
+
 def _safe_hypot(a, b):
     """sqrt(a^2 + b^2) with a finite (zero) gradient at a = b = 0."""
     s = a * a + b * b
@@ -521,6 +601,9 @@ class Segmented(_Command):
 
     def acceleration(self, t):
         return _seg_call(self, "acceleration", t)
+
+    def _uniform_surface(self, w0, dw, zetas, n, block, zeta_batch):
+        return self.trig._uniform_surface(w0, dw, zetas, n, block, zeta_batch)
 
     # ---------------------------------------------------------------- exact extrema
     def _amplitude(self):
@@ -648,23 +731,23 @@ class Segmented(_Command):
         return jnp.max(jnp.abs(self.deflection(t, omega, zeta)), axis=-1)
 
 
-@functools.partial(jax.jit, static_argnames=("method",))
+@_eager_jit(static_argnames=("method",))
 def _seg_call(cmd, method, x):
     return getattr(cmd.trig, method)(x)
 
 
-@jax.jit
+@_eager_jit
 def _seg_amplitude(cmd):
     c0, c1, c2 = cmd._coefficients()
     return c0, c1, c2, _safe_hypot(c1, c2)
 
 
-@jax.jit
+@_eager_jit
 def _seg_critical(cmd):
     return cmd._critical_positions_impl()
 
 
-@jax.jit
+@_eager_jit
 def _seg_deflection(cmd, t, omega, zeta):
     return cmd._deflection_impl(t, omega, zeta)
 
@@ -706,7 +789,7 @@ def _check_layout(distance, durations, fractions, duration=None, sum_tol=1e-9):
     return durations, fractions
 
 
-@jax.jit
+@_eager_jit
 def _individual_excursions(distance, durations, fractions, omega, zeta):
     Lk = _as_float(distance)[..., None] * fractions
     _, L2, L3 = cprvpr_excursions(Lk, durations, omega[..., None] if jnp.ndim(omega) else omega,
@@ -759,7 +842,7 @@ def _basis(durations, fractions, distance, lam):
     return p0, g2, g3
 
 
-def _project_excursions(distance, durations, fractions, lam, x0, mask=None):
+def _project_excursions(distance, durations, fractions, lam, x0, mask=None, free=None):
     """Closest (L2, L3) to ``x0`` [2K] with P(lam_m) = 0 for every pole: exact, linear in the excursions.
 
     Solves min |x - x0|^2 s.t. A x = b (2M real rows: Re and Im of P) in
@@ -767,7 +850,9 @@ def _project_excursions(distance, durations, fractions, lam, x0, mask=None):
     1e-13 relative ridge keeps it invertible when two rows are parallel).
     ``mask`` [K] (optional, boolean) marks the segments that exist: the
     others (padding of the optimiser) get zero columns, so they stay at x0.
-    Returns (L2, L3).
+    ``free`` [2K] (optional, 0 or 1): excursions with 0 are held at x0 (the weighted projection
+    x = x0 - W A^T (A W A^T)^-1 (A x0 - b), W = diag(free)); the continuous-velocity layouts of the
+    optimiser hold every L2_k = L_k this way.  Returns (L2, L3).
     """
     K = durations.shape[-1]
     p0, g2, g3 = _basis(durations, fractions, distance, lam)
@@ -779,14 +864,21 @@ def _project_excursions(distance, durations, fractions, lam, x0, mask=None):
     # Row scaling (each pole's rows by its own magnitude) keeps the system well conditioned.
     scale = jnp.maximum(jnp.max(jnp.abs(A), axis=-1, keepdims=True), 1e-300)
     A, b = A / scale, b / scale[..., 0]
-    AAt = A @ A.T
-    ridge = 1e-13 * jnp.trace(AAt) / AAt.shape[0]
-    y = jnp.linalg.solve(AAt + ridge * jnp.eye(AAt.shape[0]), A @ x0 - b)
-    x = x0 - A.T @ y
+    AW = A if free is None else A * free
+    AAt = AW @ A.T
+    ridge = 1e-13 * jnp.trace(AAt) / AAt.shape[0] + 1e-300
+    M = AAt + ridge * jnp.eye(AAt.shape[0])
+    rhs = A @ x0 - b
+    if M.shape[0] == 2:  # one mode: Cramer's rule (no LAPACK call to compile, batch and transpose)
+        det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+        y = jnp.stack([M[1, 1] * rhs[0] - M[0, 1] * rhs[1], M[0, 0] * rhs[1] - M[1, 0] * rhs[0]]) / det
+    else:
+        y = jnp.linalg.solve(M, rhs)
+    x = x0 - AW.T @ y
     return x[:K], x[K:]
 
 
-@jax.jit
+@_eager_jit
 def _joint(distance, durations, fractions, omegas, zetas, excursions):
     w = jnp.atleast_1d(_as_float(omegas))
     z = jnp.broadcast_to(jnp.atleast_1d(_as_float(zetas)), w.shape)

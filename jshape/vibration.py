@@ -156,6 +156,12 @@ def sensitivity_surface(x, omegas, zetas, *, chunk_size=65536, shard=False):
         # measured 6.3 ms per 64 x 4096 ZVDDD surface with 1 per step, 11.7 ms with all 64 at once
         zeta_batch = max(1, min(z.shape[0], chunk_size // n, 8192 // n))
         return _evaluate_uniform(x, uniform[0], uniform[1], z, n, block, zeta_batch)
+    if nd == 1 and hasattr(x, "_uniform_surface") and jnp.ndim(x.durations) == 1:
+        grid = _uniform_grid(omegas)
+        if grid is not None:  # segment commands: factorised boundary exponentials (jshape.commands)
+            n = w.shape[0]
+            zeta_batch = max(1, min(z.shape[0], chunk_size // n, 8192 // n))
+            return x._uniform_surface(grid[0], grid[1], z, n, max(8, int(math.sqrt(n))), zeta_batch)
     ww, zz = jnp.broadcast_arrays(w[None, :], z[:, None])
     chunk_size = min(chunk_size, -(-ww.size // nd))
     return _evaluate(x, ww.reshape(-1), zz.reshape(-1), chunk_size, nd).reshape(ww.shape)

@@ -131,7 +131,8 @@ def test_velocity_and_acceleration_bounds_are_active_and_met(at08):
     r = optimize_command(0.8 * Td, 1.0, 0.0, 0.05, "symmetric", max_acceleration=ab, **OPT)
     _, _, _, a2 = sampled(r.command)
     assert np.abs(a2).max() <= ab * (1 + 2e-3)
-    np.testing.assert_allclose(r.peak_acceleration, np.abs(a2).max(), rtol=2e-3)
+    np.testing.assert_allclose(r.peak_acceleration_between_jumps, np.abs(a2).max(), rtol=2e-3)
+    assert r.peak_acceleration == math.inf  # the bound holds between the velocity jumps; a jump is unbounded
 
 
 def test_monotone_and_overshoot_constraints(at08):
@@ -169,7 +170,7 @@ def test_dual_problem_shortest_command():
 
 
 def test_non_convergence_warns():
-    with pytest.warns(RuntimeWarning, match="converge"):
+    with pytest.warns(RuntimeWarning, match="not verified.*constraint residual"):
         r = optimize_command(0.8 * Td, 1.0, 0.0, 0.05, "symmetric", max_velocity=1e-3,
                              **{**OPT, "warn": True})
     assert not r.converged and r.constraint_residual > 1e-3
@@ -199,3 +200,148 @@ def test_bad_input_raises_naming_the_parameter(kwargs, name):
     args.update(kwargs)
     with warnings.catch_warnings(), pytest.raises(ValueError, match=name):
         optimize_command(args.pop("duration"), args.pop("omega"), **args)
+
+
+# ----------------------------------------------------------------------------- issue 11: results that mean what they say
+def layout_curve(d, f, omega, zeta, r, x=None, nodes=64):
+    """V(r) of a layout (seconds, fractions) with eq. 2.34 excursions at (omega, zeta), or given excursions x."""
+    d, f = np.asarray(d, float), np.asarray(f, float)
+    R = 2 * np.pi / d
+    if x is None:
+        L2, L3 = f * (1 - R**2 / omega**2), 2 * f * zeta * R / omega
+    else:
+        L2, L3 = x
+    s0 = np.concatenate([[0.0], np.cumsum(d)[:-1]])
+    g, w = np.polynomial.legendre.leggauss(nodes)
+    u = 0.5 * d[:, None] * (g + 1)
+    v = (R[:, None] / (2 * np.pi)) * (f[:, None] - L2[:, None] * np.cos(R[:, None] * u) + L3[:, None] * np.sin(R[:, None] * u))
+    s = (s0[:, None] + u).ravel()
+    ws = (0.5 * d[:, None] * w).ravel() * v.ravel()
+    lam = omega * (zeta + 1j * np.sqrt(1 - zeta**2)) * np.atleast_1d(r)[:, None]
+    return np.exp(-lam[:, 0].real * d.sum()) * np.abs(np.exp(lam * s) @ ws) / abs(f.sum())
+
+
+def layout_band(d, f, omega, zeta, vtol, x=None):
+    """(lo, hi) of the contiguous band around r = 1 on [0, 2], edges by brentq (NumPy/SciPy, independent)."""
+    from scipy.optimize import brentq
+    r = np.linspace(1e-9, 2.0, 8001)
+    g = layout_curve(d, f, omega, zeta, r, x) - vtol
+    i1 = np.searchsorted(r, 1.0)
+    bad = np.flatnonzero(g > 0)
+    hi_i = bad[bad >= i1]
+    lo_i = bad[bad < i1]
+    fn = lambda q: layout_curve(d, f, omega, zeta, [q], x)[0] - vtol  # noqa: E731
+    hi = brentq(fn, r[hi_i[0] - 1], r[hi_i[0]], xtol=1e-15) if hi_i.size else 2.0
+    lo = brentq(fn, r[lo_i[-1]], r[lo_i[-1] + 1], xtol=1e-15) if lo_i.size else 0.0
+    return lo, hi
+
+
+def test_velocity_jumps_are_reported_and_make_acceleration_unbounded(at15):
+    r = at15
+    nc = NumpyCommand(r.command)
+    edges = np.concatenate([[0.0], np.cumsum(nc.d)])
+    eps = 1e-9
+    before = np.array([0.0] + [nc.velocity(e - eps) for e in edges[1:]])
+    after = np.array([nc.velocity(e + eps) for e in edges[:-1]] + [0.0])
+    np.testing.assert_allclose(r.velocity_jumps, after - before, atol=1e-6)
+    assert r.max_velocity_jump == pytest.approx(np.abs(after - before).max(), rel=1e-6)
+    assert r.max_velocity_jump > 0.1 / r.duration and not r.continuous_velocity
+    assert r.peak_acceleration == math.inf  # a jump is an impulse of acceleration
+    _, _, _, a = sampled(r.command)
+    np.testing.assert_allclose(r.peak_acceleration_between_jumps, np.abs(a).max(), rtol=2e-3)
+
+
+def test_continuous_velocity_option_is_honoured():
+    tau = 1.5 * Td
+    r = optimize_command(tau, 1.0, 0.0, 0.05, "symmetric", family="joint", max_velocity_jump=0.0, joint_starts=6,
+                         **OPT)
+    nc = NumpyCommand(r.command)
+    edges = np.concatenate([[0.0], np.cumsum(nc.d)])
+    t = np.sort(np.concatenate([edges[1:-1] - 1e-10, edges[1:-1] + 1e-10, [1e-12, nc.T - 1e-12]]))
+    v = nc.velocity(t)
+    assert np.abs(v).max() <= 1e-8  # v = 0 at the start, the end and on both sides of every boundary
+    assert r.continuous_velocity and r.max_velocity_jump <= 1e-9 and r.constraint_residual <= 1e-3
+    assert r.family == "joint" and numpy_curve(r.command, [1.0])[0] < 1e-9
+    _, _, vs, a = sampled(r.command)
+    assert math.isfinite(r.peak_acceleration)
+    np.testing.assert_allclose(r.peak_acceleration, np.abs(a).max(), rtol=2e-3)
+    np.testing.assert_allclose(r.insensitivity, numpy_insensitivity(r.command)[1], atol=1e-4)
+    with pytest.raises(ValueError, match="max_velocity_jump"):
+        optimize_command(tau, 1.0, 0.0, 0.05, "symmetric", max_velocity_jump=0.0, **OPT)
+    # a positive bound on the individual family: the NumPy jumps respect it
+    b = 0.8 / tau
+    r2 = optimize_command(tau, 1.0, 0.0, 0.05, "symmetric", max_velocity_jump=b, **OPT)
+    nc = NumpyCommand(r2.command)
+    edges = np.concatenate([[0.0], np.cumsum(nc.d)])
+    jumps = [nc.velocity(1e-12)] + [nc.velocity(e + 1e-10) - nc.velocity(e - 1e-10) for e in edges[1:-1]] + \
+        [nc.velocity(nc.T - 1e-12)]
+    assert r2.constraint_residual <= 1e-3 and np.abs(jumps).max() <= b * (1 + 1e-3)
+
+
+def test_window_edge_is_flagged(at08):
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always")
+        r = optimize_command(0.8 * Td, 1.0, 0.0, 0.05, "contiguous", monotone=True, max_segments=2, seeds=6,
+                             steps=200, on_fail="warn")
+    d = np.asarray(r.durations)
+    f = np.asarray(r.fractions)
+    lo, hi = layout_band(d, f, 1.0, 0.0, 0.05)
+    np.testing.assert_allclose(r.band, (lo, hi), atol=1e-6)
+    assert r.window_edge == (hi >= 2.0)  # NumPy: V <= vtol all the way to r = 2
+    assert any("window edge" in str(w.message) for w in rec) == r.window_edge
+    assert not at08.window_edge or at08.band[1] >= 2.0 - 1e-12
+
+
+def test_converged_is_verified_and_messages_agree_with_numbers(at15):
+    if at15.converged:
+        assert at15.agreement >= 2 and at15.constraint_residual <= 1e-3 and at15.failure() is None
+    else:
+        assert str(at15.agreement) in at15.failure()
+    with pytest.raises(RuntimeError) as err:
+        optimize_command(0.8 * Td, 1.0, 0.0, 0.05, "symmetric", max_velocity=1e-3,
+                         **{**OPT, "warn": None}, on_fail="raise")
+    msg = str(err.value)
+    r = optimize_command(0.8 * Td, 1.0, 0.0, 0.05, "symmetric", max_velocity=1e-3, on_fail="ignore",
+                         **{k: v for k, v in OPT.items() if k != "warn"})
+    assert f"constraint residual {r.constraint_residual:.3g}" in msg and r.constraint_residual > 1e-3
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # warn=False still means: no warning
+        optimize_command(0.8 * Td, 1.0, 0.0, 0.05, "symmetric", max_velocity=1e-3, **OPT)
+    with pytest.raises(ValueError, match="on_fail"):
+        optimize_command(0.8 * Td, 1.0, 0.0, 0.05, "symmetric", on_fail="loud", **OPT)
+
+
+# ----------------------------------------------------------------------------- issue 8: scores under transformations
+def test_score_under_jit_vmap_grad_jacfwd():
+    import jax
+    import jax.numpy as jnp
+
+    tau = 1.5 * Td
+    opts = {k: v for k, v in OPT.items() if k != "warn"}
+    w0, z0, v0 = 1.0, 0.05, 0.05
+    ref = optimize_command(tau, w0, z0, v0, "contiguous", on_fail="ignore", **opts)
+    d, f = np.asarray(ref.durations), np.asarray(ref.fractions)
+
+    def score(p):
+        return optimize_command(tau, p[0], p[1], p[2], "contiguous", on_fail="ignore", **opts)
+
+    p0 = jnp.array([w0, z0, v0])
+    val = jax.jit(score)(p0)
+    assert float(val) == pytest.approx(ref.insensitivity, abs=1e-12)
+    jac = np.asarray(jax.jacfwd(score)(p0))
+    grad = np.asarray(jax.grad(score)(p0))
+
+    def numpy_score(w, z, v):  # the chosen layout held fixed (seconds, fractions), eq. 2.34 at the perturbed mode
+        lo, hi = layout_band(d, f, w, z, v)
+        return hi - lo
+
+    h = np.array([1e-5, 1e-5, 1e-6])
+    fd = [(numpy_score(*(np.array([w0, z0, v0]) + h * e)) - numpy_score(*(np.array([w0, z0, v0]) - h * e)))
+          / (2 * h[i]) for i, e in enumerate(np.eye(3))]
+    np.testing.assert_allclose(jac, fd, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(grad, jac, rtol=1e-9, atol=1e-12)
+    vt = jnp.array([0.05, 0.08])
+    batched = np.asarray(jax.vmap(lambda v: score(jnp.stack([w0, z0, v])))(vt))
+    direct = [optimize_command(tau, w0, z0, float(v), "contiguous", on_fail="ignore", **opts).insensitivity
+              for v in vt]
+    np.testing.assert_allclose(batched, direct, atol=1e-10)

@@ -89,7 +89,8 @@ _MAX_CROSSINGS = 64
 _MARGIN = 1e-3
 _FEAS_TOL = 1e-3
 _RAMP = 0.7  # fraction of the steps over which the penalty weight rises 1e1 -> 1e5 (then held)
-_CHANGE_TOL = 1e-3  # converged: relative change of the surrogate width over the last 10 % of steps
+_AGREE_TOL = 1e-3  # converged: at least two starts within this of the best exact score
+ON_FAIL = ("raise", "warn", "ignore")
 
 
 # ----------------------------------------------------------------------------- fast kernel
@@ -101,36 +102,42 @@ def _phi1_fast(z):
     return jnp.where(small, series, (jnp.exp(zs) - 1.0) / zs)
 
 
-def _segment_transform(durations, Lk, L2, L3, lam):
+def _segment_transform(durations, Lk, L2, L3, lam, phi1=_phi1_fast):
     """P(lam) of CPRVPR-form segments, simplified with R_k d_k = 2 pi (exact up to round-off).
 
     With v_k(u) = (R/2pi)(L_k - L2 cos Ru + L3 sin Ru) and exp((lam +- iR) d) =
     exp(lam d), segment k contributes
     exp(lam s_k) [L_k phi1(lam d) - (L2 lam + L3 R) phi1((lam - iR) d) / (lam + iR)];
     the only pole, lam = -iR, is off the positive-frequency axis.  ``lam`` [M] -> P [M].
+    ``phi1``: the fast series (surrogate) or :func:`jshape._kernels.phi1` (exact scoring, a few ulp).
     """
     d = durations
     starts = jnp.cumsum(d) - d
     R = 2 * jnp.pi / d
     lam = lam[:, None]
-    seg = Lk * _phi1_fast(lam * d) - (L2 * lam + L3 * R) * _phi1_fast((lam - 1j * R) * d) / (lam + 1j * R)
+    seg = Lk * phi1(lam * d) - (L2 * lam + L3 * R) * phi1((lam - 1j * R) * d) / (lam + 1j * R)
     return jnp.sum(jnp.exp(lam * starts) * seg, axis=-1)
 
 
 # ----------------------------------------------------------------------------- static configuration
 @dataclasses.dataclass(frozen=True)
-class _Config:
-    """Static (compile-time) settings; the family, counts, constraint bounds and their on/off weights are traced."""
+class _Spec:
+    """The static (compile-time) options of a run, in one hashable place.
+
+    Everything else -- durations, counts (masks), starts, the family, the continuity flag, constraint bounds
+    and their on/off weights -- is traced, so one compiled kernel serves every call of the same shape.
+    """
 
     segments: int  # K_max, the padded layout size
-    symmetric: bool
     steps: int
     n_band: int
     n_time: int
     window: tuple
+    n_grid: int = 8001
+    deflection: bool = False  # max_deflection given: the surrogate carries the deflection term
 
 
-_CONSTRAINTS = ("velocity", "acceleration", "monotone", "overshoot", "deflection")
+_CONSTRAINTS = ("velocity", "acceleration", "monotone", "overshoot", "deflection", "velocity_jump")
 
 
 def _masked_softmax(logits, mask):
@@ -160,23 +167,33 @@ class _Padded:
         return self.seg.transform(lam)
 
 
-def _layout(p, tau_seg, joint, distance, omega, zeta, mask):
-    """The padded Segmented command of parameters ``p`` (logits a, b; excursion proposals x) and its duration.
+def _command(d, f, x, mask, joint, cont, distance, omega, zeta):
+    """The padded Segmented of durations ``d`` and fractions ``f`` [K_max] (0 in padding slots).
 
-    ``mask`` [K_max] marks the real segments (they come first).  ``joint`` (a
-    traced boolean, so both families share one compilation): the excursions
-    are the projection of ``p["x"]`` onto P(lam) = 0; otherwise of the eq. 2.34
-    excursions, which already satisfy it (the projection is then the identity
-    up to round-off and carries the same derivatives).
+    ``joint`` (traced bool): the excursions are the projection of the proposal ``x`` [2 K_max] onto
+    P(lam) = 0; otherwise of the eq. 2.34 excursions, which already satisfy it (the projection is then
+    the identity up to round-off and carries the same derivatives).  ``cont`` (traced bool, joint only):
+    continuous velocity -- every L2_k is held at L_k (v = 0 at both ends of every segment, so no jump
+    anywhere) and only the versines L3 are projected.
     """
-    d = tau_seg * _masked_softmax(p["a"], mask)
-    f = _masked_softmax(p["b"], mask)
+    tau_seg = jnp.sum(d)
     ds = jnp.where(mask, d, tau_seg)  # dummy duration of padding slots (zero distance, zero excursions)
     L2, L3 = _individual_excursions(distance, ds, f, omega, zeta)
+    Kmax = d.shape[-1]
     m2 = jnp.concatenate([mask, mask], axis=-1)
-    x0 = jnp.where(m2, jnp.where(joint, p["x"], jnp.concatenate([L2, L3], axis=-1)), 0.0)
-    L2, L3 = _project_excursions(distance, ds, f, pole(omega, zeta)[None], x0, mask)
-    return Segmented(distance, ds, f, L2, L3), jnp.sum(d)
+    prop = jnp.where(joint, x, jnp.concatenate([L2, L3], axis=-1))
+    prop = jnp.where(cont, jnp.concatenate([distance * f, prop[Kmax:]], axis=-1), prop)
+    x0 = jnp.where(m2, prop, 0.0)
+    free = jnp.where(cont, jnp.concatenate([jnp.zeros(Kmax), jnp.ones(Kmax)]), jnp.ones(2 * Kmax))
+    L2, L3 = _project_excursions(distance, ds, f, pole(omega, zeta)[None], x0, mask, free)
+    return Segmented(distance, ds, f, L2, L3)
+
+
+def _layout(p, tau_seg, joint, cont, distance, omega, zeta, mask):
+    """The padded command of parameters ``p`` (logits a, b; excursion proposals x) and its duration."""
+    d = tau_seg * _masked_softmax(p["a"], mask)
+    f = _masked_softmax(p["b"], mask)
+    return _command(d, f, p["x"], mask, joint, cont, distance, omega, zeta), jnp.sum(d)
 
 
 def _shaper_factor(sh_amp, sh_time, lam):
@@ -185,9 +202,9 @@ def _shaper_factor(sh_amp, sh_time, lam):
     return jnp.abs(P) * jnp.exp(-jnp.real(lam) * jnp.max(sh_time)) / jnp.abs(jnp.sum(sh_amp))
 
 
-def _band_vibration(cmd, T, r, omega, zeta, sh_amp, sh_time):
+def _band_vibration(cmd, T, r, omega, zeta, sh_amp, sh_time, phi1=_phi1_fast):
     lam = pole(r * omega, zeta)
-    P = _segment_transform(cmd.durations, cmd.segment_distances, cmd.cycloid, cmd.versine, lam)
+    P = _segment_transform(cmd.durations, cmd.segment_distances, cmd.cycloid, cmd.versine, lam, phi1)
     V = jnp.abs(P) * jnp.exp(-jnp.real(lam) * T) / jnp.abs(cmd.distance)
     return V * _shaper_factor(sh_amp, sh_time, lam)
 
@@ -197,14 +214,23 @@ def _shaped_deflection(cmd, t, omega, zeta, sh_amp, sh_time):
     return jnp.sum(sh_amp * cmd.deflection(t[:, None] - sh_time, omega, zeta), axis=-1) / jnp.sum(sh_amp)
 
 
+def _jumps(cmd):
+    """Velocity jumps [K_max + 1] at t = 0, every boundary and the end (padding slots have v = 0)."""
+    c0, c1, _ = cmd._coefficients()
+    edge = c0 + c1
+    z = jnp.zeros_like(edge[..., :1])
+    return jnp.concatenate([edge, z], axis=-1) - jnp.concatenate([z, edge], axis=-1)
+
+
 def _constraint_terms(cmd, T, mask, n_time, bounds, weights, tau, omega, zeta, sh_amp, sh_time):
-    """Weighted relative violations (<= 0 feasible) of the five constraint types, one array each.
+    """Weighted relative violations (<= 0 feasible) of the six constraint types, one array each.
 
     Velocity and acceleration use the exact per-segment extrema, scaled by
     sum|A|/|sum A| of the shaper (an upper bound for the shaped command; exact
     without a shaper).  Monotone: min v >= 0 (for L > 0).  Overshoot: exact
     candidates (segment ends and interior zeros of v).  Deflection: |delta| on
     ``n_time`` points of the move (the shaped deflection by superposition).
+    Velocity jumps: |jump| at t = 0, at every boundary and at the end, relative to |L| / tau.
     Padding slots (``mask`` false) are excluded.
     """
     L = cmd.distance
@@ -214,9 +240,10 @@ def _constraint_terms(cmd, T, mask, n_time, bounds, weights, tau, omega, zeta, s
     gain = jnp.sum(jnp.abs(sh_amp)) / jnp.abs(jnp.sum(sh_amp))
     w = weights
     off = -1.0
+    unit = jnp.abs(L) / tau
     terms = [w[0] * jnp.where(mask, gain * (jnp.abs(c0) + rho) / bounds["vmax"] - 1.0, off),
              w[1] * jnp.where(mask, gain * cmd.rates * rho / bounds["amax"] - 1.0, off),
-             w[2] * jnp.where(mask, -(s * c0 - rho) / (jnp.abs(L) / tau) - bounds["mono_slack"], off)]
+             w[2] * jnp.where(mask, -(s * c0 - rho) / unit - bounds["mono_slack"], off)]
     y, valid, _ = cmd._critical_positions()
     over = jnp.maximum(s * (y - L), -s * y)
     terms.append(w[3] * jnp.where(valid & mask[:, None], (over - bounds["overshoot"]) / jnp.abs(L), off).reshape(-1))
@@ -226,8 +253,9 @@ def _constraint_terms(cmd, T, mask, n_time, bounds, weights, tau, omega, zeta, s
         dfl = _shaped_deflection(cmd, t, omega, zeta, sh_amp, sh_time)
         return jnp.abs(dfl) / jnp.abs(L) / bounds["deflection"] - 1.0
 
-    # the weight is not batched, so under vmap this stays a real branch: no cost when the bound is off
-    terms.append(w[4] * jax.lax.cond(w[4] > 0, deflection_term, lambda _: jnp.zeros(n_time), None))
+    # n_time = 0: the bound is off (a static choice: the deflection and its gradient are not compiled at all)
+    terms.append(w[4] * (deflection_term(None) if n_time else jnp.zeros(1)))
+    terms.append(w[5] * (gain * jnp.abs(_jumps(cmd)) - bounds["jump"]) / unit)
     return terms
 
 
@@ -242,90 +270,133 @@ def _init_params(rng, shape, K, spread):
     a[..., :2, :] = 0.0
     b[..., :2, :] = 0.0
     h = np.full(shape + (2,), -2.0)
-    return {"a": jnp.asarray(a), "b": jnp.asarray(b), "h": jnp.asarray(h), "x": jnp.zeros(shape + (2 * K,))}
+    return {"a": a, "b": b, "h": h, "x": np.zeros(shape + (2 * K,))}
 
 
-@functools.partial(jax.jit, static_argnames=("cfg",))
-def _optimise(init, gain, masks, taus, distance, omega, zeta, vtol, bounds, weights, sh_amp, sh_time, lr, joint,
-              cfg):
-    """Batched surrogate optimisation.
+def _one_scan(Vc, vtol, window, n_grid):
+    """Contiguous band (lo, hi, model_ok) and total measure from ONE scan of V on ``n_grid`` points.
 
-    ``init``: parameters [B, C, S, ...]; ``gain`` [B, C, S] (0 freezes a start);
-    ``masks`` [C, K_max] (one segment count per row); ``taus`` [B].  Returns a
-    dict of [B, C, S, ...] arrays.
+    The rules of :func:`jshape._kernels.edges` and :func:`jshape._kernels.total_measure` (the scan behind
+    :func:`jshape.insensitivity`: a hump within ``_HUMP_TOL`` touches, every crossing refined by
+    :func:`jshape._kernels.refine_crossing`), sharing the grid values and one vmapped refinement instead of
+    scanning twice.  ``Vc`` maps an array of ratios r to V(r).
     """
-    s = jnp.linspace(1.0 / cfg.n_band, 1.0, cfg.n_band)
-    lo_max = 0.999 * min(1.0, 1.0 - cfg.window[0])
-    hi_max = 0.999 * (cfg.window[1] - 1.0)
+    r = jnp.linspace(window[0], window[1], n_grid)
+    thresh = vtol * (1.0 + _HUMP_TOL)
+    vg = jax.lax.stop_gradient(Vc(r))
+    ok = vg <= thresh
+
+    def V1(x):
+        return Vc(jnp.reshape(x, (1,)))[0]
+
+    ok_model = jax.lax.stop_gradient(V1(jnp.asarray(1.0))) <= thresh
+    bad_r = (~ok) & (r >= 1.0)
+    j = jnp.argmax(bad_r)
+    prev = r[jnp.maximum(j - 1, 0)]
+    bad_l = (~ok) & (r < 1.0)
+    k = n_grid - 1 - jnp.argmax(bad_l[::-1])
+    nxt = r[jnp.minimum(k + 1, n_grid - 1)]
+    change = ok[:-1] != ok[1:]
+    (idx,) = jnp.nonzero(change, size=_MAX_CROSSINGS, fill_value=0)
+    valid = jnp.arange(_MAX_CROSSINGS) < jnp.sum(change)
+    a, b = r[idx], r[idx + 1]
+    ok_a = ok[idx]
+    inside = jnp.concatenate([jnp.stack([jnp.where(nxt <= 1.0, nxt, 1.0), jnp.where(prev >= 1.0, prev, 1.0)]),
+                              jnp.where(ok_a, a, b)])
+    outside = jnp.concatenate([jnp.stack([r[k], r[j]]), jnp.where(ok_a, b, a)])
+    roots = jax.vmap(lambda i, o: K.refine_crossing(V1, vtol, i, o))(inside, outside)
+    lo = jnp.where(jnp.any(bad_l), roots[0], window[0])
+    hi = jnp.where(jnp.any(bad_r), roots[1], window[1])
+    lo = jnp.where(ok_model, lo, 1.0)
+    hi = jnp.where(ok_model, hi, 1.0)
+    both = ok[:-1] & ok[1:]
+    full = jnp.sum(jnp.where(both, r[1:] - r[:-1], 0.0))
+    part = jnp.where(ok_a, roots[2:] - a, b - roots[2:])
+    total = full + jnp.sum(jnp.where(valid, part, 0.0))
+    return lo, hi, ok_model, total
+
+
+def _exact_scores(cmd, T, mask, tau, bd, distance, omega, zeta, vtol, weights, sh_amp, sh_time, spec):
+    """Exact insensitivities [3] (order of ``KINDS``), band edges, residual, deflection and extrema of one layout."""
+    T_sh = jnp.max(sh_time)
+
+    def Vc(r):
+        return _band_vibration(cmd, T, r, omega, zeta, sh_amp, sh_time, K.phi1)
+
+    lo, hi, ok, total = _one_scan(Vc, vtol, spec.window, spec.n_grid)
+    ins = {"contiguous": hi - lo, "symmetric": 2.0 * jnp.minimum(1.0 - lo, hi - 1.0), "total": total}
+    terms = _constraint_terms(cmd, T, mask, 2001, bd, weights, tau, omega, zeta, sh_amp, sh_time)
+    dfl = _shaped_deflection(cmd, jnp.linspace(0.0, 1.0, 2001) * (T + T_sh), omega, zeta, sh_amp, sh_time)
+    c0, c1, c2 = cmd._coefficients()
+    rho = jnp.sqrt(c1 * c1 + c2 * c2)
+    L = cmd.distance
+    s = jnp.sign(L)
+    y, valid, ends = cmd._critical_positions()
+    over = jnp.maximum(jnp.max(jnp.where(valid & mask[:, None], jnp.maximum(s * (y - L), -s * y), 0.0)),
+                       jnp.max(jnp.maximum(s * (ends - L), -s * ends)))
+    return {"insensitivities": jnp.stack([ins[k] for k in KINDS]), "band": jnp.stack([lo, hi]),
+            "residual": _residual(terms), "max_deflection": jnp.max(jnp.abs(dfl)) / jnp.abs(distance),
+            "x": jnp.concatenate([cmd.cycloid, cmd.versine], axis=-1),
+            "d": jnp.where(mask, cmd.durations, 0.0), "f": cmd.fractions,
+            "peak_velocity": jnp.max(jnp.where(mask, jnp.abs(c0) + rho, 0.0)),
+            "peak_acceleration": jnp.max(jnp.where(mask, cmd.rates * rho, 0.0)),
+            "min_velocity": jnp.min(jnp.where(mask, c0 - rho, jnp.inf)),
+            "jumps": _jumps(cmd), "max_overshoot": jnp.maximum(over, 0.0)}
+
+
+@functools.partial(jax.jit, static_argnames=("spec",))
+def _run(init, gain, masks, taus, distance, omega, zeta, vtol, bounds, weights, sh_amp, sh_time, lr, joint, cont,
+         symmetric, spec):
+    """Optimise and score N layouts in one flat vmap (rows = duration x count x start).
+
+    ``init``: parameters [N, ...]; ``gain`` [N] (0 freezes a start); ``masks`` [N, K_max] (the row's
+    segment count); ``taus`` and every bound [N].  Returns a dict of [N, ...] arrays: the surrogate's final
+    width, penalty and change over the last 10 % of steps, and the exact scores of the final layout.
+    """
+    s = jnp.linspace(1.0 / spec.n_band, 1.0, spec.n_band)
+    lo_max = 0.999 * min(1.0, 1.0 - spec.window[0])
+    hi_max = 0.999 * (spec.window[1] - 1.0)
     vt = vtol * (1.0 - _MARGIN)
     T_sh = jnp.max(sh_time)
 
-    def halfwidths(p):
-        if cfg.symmetric:
-            hl = min(lo_max, hi_max) * jax.nn.sigmoid(p["h"][0])
-            return hl, hl
-        return lo_max * jax.nn.sigmoid(p["h"][0]), hi_max * jax.nn.sigmoid(p["h"][1])
+    def halfwidths(p):  # symmetric (traced, so every kind shares the kernel): one half-width for both sides
+        hl = jnp.where(symmetric, min(lo_max, hi_max), lo_max) * jax.nn.sigmoid(p["h"][0])
+        return hl, jnp.where(symmetric, hl, hi_max * jax.nn.sigmoid(p["h"][1]))
 
     def loss(p, mu, tau, bd, mask):
-        cmd, T = _layout(p, tau - T_sh, joint, distance, omega, zeta, mask)
+        cmd, T = _layout(p, tau - T_sh, joint, cont, distance, omega, zeta, mask)
         hl, hh = halfwidths(p)
         r = jnp.concatenate([1.0 - hl * s, 1.0 + hh * s])
         V = _band_vibration(cmd, T, r, omega, zeta, sh_amp, sh_time)
         pen = jnp.mean(jax.nn.relu(V / vt - 1.0) ** 2)
-        for t in _constraint_terms(cmd, T, mask, cfg.n_time, bd, weights, tau, omega, zeta, sh_amp, sh_time):
+        n_time = spec.n_time if spec.deflection else 0
+        for t in _constraint_terms(cmd, T, mask, n_time, bd, weights, tau, omega, zeta, sh_amp, sh_time):
             pen = pen + jnp.mean(jax.nn.relu(t) ** 2)
         return -(hl + hh) + mu * pen, (hl + hh, pen)
 
-    opt = optax.adam(optax.cosine_decay_schedule(lr, cfg.steps, 0.01))
+    opt = optax.adam(optax.cosine_decay_schedule(lr, spec.steps, 0.01))
+    tail = max(1, spec.steps // 10)
 
     def one(p, g0, tau, bd, mask):
         state = opt.init(p)
 
         def step(carry, i):
-            p, state = carry
-            mu = 10.0 * (1e4) ** jnp.minimum(i / (_RAMP * (cfg.steps - 1)), 1.0)
+            p, state, hist = carry
+            mu = 10.0 * (1e4) ** jnp.minimum(i / (_RAMP * (spec.steps - 1)), 1.0)
             (_, (width, pen)), g = jax.value_and_grad(loss, has_aux=True)(p, mu, tau, bd, mask)
             upd, state = opt.update(g, state, p)
             upd = jax.tree.map(lambda u: g0 * u, upd)
-            return (optax.apply_updates(p, upd), state), (width, pen)
+            hist = jnp.where(i == spec.steps - 1 - tail, width, hist)
+            return (optax.apply_updates(p, upd), state, hist), (width, pen)
 
-        (p, _), (widths, pens) = jax.lax.scan(step, (p, state), jnp.arange(cfg.steps))
-        tail = max(1, cfg.steps // 10)
-        return {"params": p, "surrogate": widths[-1], "penalty": pens[-1],
-                "change": jnp.abs(widths[-1] - widths[-1 - tail])}
+        (p, _, hist), (widths, pens) = jax.lax.scan(step, (p, state, jnp.zeros(())), jnp.arange(spec.steps))
+        out = {"params": p, "surrogate": widths[-1], "penalty": pens[-1], "change": jnp.abs(widths[-1] - hist)}
+        cmd, T = _layout(p, tau - T_sh, joint, cont, distance, omega, zeta, mask)
+        out.update(_exact_scores(cmd, T, mask, tau, bd, distance, omega, zeta, vtol, weights, sh_amp, sh_time,
+                                 spec))
+        return out
 
-    seeds = jax.vmap(one, in_axes=(0, 0, None, None, None))
-    counts = jax.vmap(seeds, in_axes=(0, 0, None, None, 0))
-    durations = jax.vmap(counts, in_axes=(0, 0, 0, 0, None))
-    return durations(init, gain, taus, bounds, masks)
-
-
-def _all_kinds(x, omega, zeta, vtol, window):
-    """Exact insensitivity of all three kinds (contiguous, symmetric, total), as :func:`jshape.insensitivity`."""
-    out = K.all_kinds_value(x, omega, zeta, vtol, K.BandSpec("contiguous", window, _N_GRID, _HUMP_TOL,
-                                                               _MAX_CROSSINGS))
-    return jnp.stack([out[k] for k in KINDS])
-
-
-@functools.partial(jax.jit, static_argnames=("window",))
-def _score(params, masks, taus, distance, omega, zeta, vtol, bounds, weights, sh_amp, sh_time, joint, window):
-    """Exact scores of every start: insensitivities [B, C, S, 3] (order of ``KINDS``), residual, deflection, x."""
-    T_sh = jnp.max(sh_time)
-    t01 = jnp.linspace(0.0, 1.0, 2001)
-
-    def one(p, tau, bd, mask):
-        cmd, T = _layout(p, tau - T_sh, joint, distance, omega, zeta, mask)
-        full = Shaped(_Padded(cmd, mask), Shaper(sh_amp, sh_time))
-        ins = _all_kinds(full, omega, zeta, vtol, window)
-        terms = _constraint_terms(cmd, T, mask, 2001, bd, weights, tau, omega, zeta, sh_amp, sh_time)
-        dfl = _shaped_deflection(cmd, t01 * (T + T_sh), omega, zeta, sh_amp, sh_time)
-        return {"insensitivities": ins, "residual": _residual(terms),
-                "max_deflection": jnp.max(jnp.abs(dfl)) / jnp.abs(distance),
-                "x": jnp.concatenate([cmd.cycloid, cmd.versine], axis=-1)}
-
-    seeds = jax.vmap(one, in_axes=(0, None, None, None))
-    counts = jax.vmap(seeds, in_axes=(0, None, None, 0))
-    return jax.vmap(counts, in_axes=(0, 0, 0, None))(params, taus, bounds, masks)
+    return jax.vmap(one)(init, gain, taus, bounds, masks)
 
 
 # ----------------------------------------------------------------------------- results
@@ -336,12 +407,28 @@ class CommandResult:
     ``command`` is a :class:`jshape.commands.Segmented` (``.durations``,
     ``.fractions``), or a :class:`jshape.commands.Shaped` whose ``.base`` is
     one when a ``shaper`` was given.  ``insensitivity`` is the requested
-    ``kind``; ``insensitivities`` holds all three kinds.  ``constraint_residual``
-    is the largest relative violation of the requested constraints (exact,
-    0 when feasible); ``converged`` means feasible within 1e-3 and the
-    surrogate band width changed by < 1e-3 over the last 10 % of ``iterations``.
+    ``kind``; ``insensitivities`` holds all three kinds, measured on ``window``
+    (``band`` = (r_lo, r_hi), the contiguous band around r = 1).
+    ``window_edge`` is True when the reported band of ``kind`` ends at a
+    window bound (r = window[1], or window[0] > 0): the band goes on beyond it,
+    so the value is only a lower bound (pass a wider ``window``).
+
+    ``constraint_residual`` is the largest relative violation of the requested
+    constraints (exact, 0 when feasible).  ``converged`` means a verified
+    point: feasible within 1e-3 **and** the best exact score reproduced by at
+    least two of the starts (``agreement`` counts the starts, over all segment
+    counts, within 1e-3 of the best; no start found better, by construction).
+    ``stationarity`` is the relative change of the surrogate band width over
+    the last 10 % of ``iterations`` (reported, not part of the test).
+
+    Velocity: the command's velocity jumps at t = 0, at the segment boundaries
+    and at the end (``velocity_jumps``, K + 1 values; a CPRVPR segment starts
+    at v = L_k R_k^2 / (2 pi omega^2)... ); a jump is an impulse of
+    acceleration, so ``peak_acceleration`` is ``inf`` unless every jump is
+    below 1e-9 |L| / tau (``continuous_velocity``);
+    ``peak_acceleration_between_jumps`` is the largest finite acceleration.
     ``per_segments`` maps each K to its best exact insensitivity (-1 if no
-    feasible start).
+    feasible start).  Durations are in seconds.
     """
 
     command: Any
@@ -367,6 +454,15 @@ class CommandResult:
     surrogate_width: float
     per_segments: dict
     target: Optional[float] = None
+    peak_acceleration_between_jumps: float = 0.0
+    velocity_jumps: tuple = ()
+    continuous_velocity: bool = False
+    band: tuple = (1.0, 1.0)
+    window: tuple = (0.0, 2.0)
+    window_edge: bool = False
+    agreement: int = 0
+    starts: int = 0
+    stationarity: float = 0.0
 
     @property
     def durations(self):
@@ -380,12 +476,24 @@ class CommandResult:
     def _segmented(self):
         return self.command.base if isinstance(self.command, Shaped) else self.command
 
+    def failure(self):
+        """Why the result is not verified, one line with its numbers (None when ``converged``)."""
+        if self.converged:
+            return None
+        if self.constraint_residual > _FEAS_TOL:
+            return (f"the best layout violates its constraints (constraint residual {self.constraint_residual:.3g} "
+                    f"> {_FEAS_TOL:g})")
+        return (f"the best exact {self.kind} insensitivity {self.insensitivity:.4g} was reached by "
+                f"{self.agreement} of {self.starts} starts (within {_AGREE_TOL:g}; at least 2 verify it)")
+
     def summary(self) -> str:
         d = np.asarray(self.durations) / self.duration
         f = np.asarray(self.fractions)
         ins = ", ".join(f"{k} {v:.4f}" for k, v in self.insensitivities.items())
         return (f"K={self.segments} ({self.family}) tau={self.duration:.4g}: {ins}; d/tau={np.round(d, 3).tolist()} "
-                f"f={np.round(f, 3).tolist()}; peak v={self.peak_velocity:.4g}, peak a={self.peak_acceleration:.4g}, "
+                f"f={np.round(f, 3).tolist()}; peak v={self.peak_velocity:.4g}, peak a={self.peak_acceleration:.4g} "
+                f"(between jumps {self.peak_acceleration_between_jumps:.4g}, max jump {self.max_velocity_jump:.3g}), "
+                f"band {np.round(self.band, 4).tolist()}{' (cut at the window edge)' if self.window_edge else ''}, "
                 f"converged={self.converged}")
 
 
@@ -396,8 +504,17 @@ def _check_bound(name, value):
     return value
 
 
+def _resolve_on_fail(on_fail, warn):
+    """The one failure policy: ``on_fail`` in raise | warn | ignore; the older ``warn`` bool maps to warn | ignore."""
+    if on_fail is None:
+        on_fail = "warn" if (warn is None or bool(warn)) else "ignore"
+    _v.check_choice("on_fail", on_fail, ON_FAIL)
+    return on_fail
+
+
 def _prepare(omega, zeta, vtol, kind, max_segments, family, seeds, steps, n_band, n_time, window, distance,
-             max_velocity, velocity_ratio, max_acceleration, max_overshoot, max_deflection, shaper, lr, spread):
+             max_velocity, velocity_ratio, max_acceleration, max_overshoot, max_deflection, shaper, lr, spread,
+             max_velocity_jump=None):
     _v.check_positive("omega", omega)
     _v.check_zeta(zeta)
     _v.check_vtol(vtol)
@@ -419,6 +536,12 @@ def _prepare(omega, zeta, vtol, kind, max_segments, family, seeds, steps, n_band
         _check_bound(name, val)
     if max_overshoot is not None:
         _v.check_nonnegative("max_overshoot", max_overshoot)
+    if max_velocity_jump is not None:
+        _v.check_nonnegative("max_velocity_jump", max_velocity_jump)
+        if family == "individual" and np.any(np.asarray(max_velocity_jump, float) == 0.0):
+            raise ValueError("max_velocity_jump=0.0 is invalid with family='individual': allowed is "
+                             "family='joint' (an eq. 2.34 segment starts at v = L_k R_k^2 / (2 pi omega^2) > 0, "
+                             "so individually zero-vibration segments always jump)")
     _v.check_positive("lr", lr)
     _v.check_nonnegative("spread", spread)
     if shaper is None:
@@ -434,16 +557,16 @@ def _prepare(omega, zeta, vtol, kind, max_segments, family, seeds, steps, n_band
         raise ValueError(f"shaper={shaper!r} is invalid: allowed is None or a jshape.Shaper")
     # padded to >= 2 impulses by zero amplitudes at t = 0 (no effect), so no shaper and a ZV share a compilation
     pad = max(0, 2 - sh_amp.size)
-    sh_amp = jnp.asarray(np.concatenate([sh_amp, np.zeros(pad)]))
-    sh_time = jnp.asarray(np.concatenate([sh_time, np.zeros(pad)]))
+    sh_amp = np.concatenate([sh_amp, np.zeros(pad)])
+    sh_time = np.concatenate([sh_time, np.zeros(pad)])
     return max_segments, seeds, steps, n_band, n_time, window, sh_amp, sh_time
 
 
 def _bounds_for(tau, distance, max_velocity, velocity_ratio, max_acceleration, max_overshoot, max_deflection,
-                monotone):
-    """Per-duration bounds [B] (each bound a scalar or one value per duration) and the on/off weights [5]."""
+                monotone, max_velocity_jump=None):
+    """Per-duration bounds [B] (NumPy; each bound a scalar or one value per duration) and the on/off weights [6]."""
     def per(x, default):
-        return jnp.broadcast_to(jnp.asarray(default if x is None else x, float), tau.shape)
+        return np.broadcast_to(np.asarray(default if x is None else x, float), tau.shape).copy()
 
     vmax = []
     if max_velocity is not None:
@@ -451,21 +574,15 @@ def _bounds_for(tau, distance, max_velocity, velocity_ratio, max_acceleration, m
     if velocity_ratio is not None:
         vmax.append(per(velocity_ratio, 1.0) * abs(float(distance)) / tau)
     mono = np.broadcast_to(np.asarray(monotone, bool), tau.shape)
-    bounds = {"vmax": functools.reduce(jnp.minimum, vmax) if vmax else jnp.ones_like(tau),
+    bounds = {"vmax": functools.reduce(np.minimum, vmax) if vmax else np.ones_like(tau),
               "amax": per(max_acceleration, 1.0), "overshoot": per(max_overshoot, 0.0),
-              "deflection": per(max_deflection, 1.0),
+              "deflection": per(max_deflection, 1.0), "jump": per(max_velocity_jump, 0.0),
               # monotone per duration: slack 0 (v >= 0 enforced) or effectively unbounded (off)
-              "mono_slack": jnp.asarray(np.where(mono, 0.0, 1e30))}
-    weights = jnp.array([float(bool(vmax)), float(max_acceleration is not None), float(bool(np.any(mono))),
-                         float(max_overshoot is not None), float(max_deflection is not None)])
+              "mono_slack": np.where(mono, 0.0, 1e30)}
+    weights = np.array([float(bool(vmax)), float(max_acceleration is not None), float(bool(np.any(mono))),
+                        float(max_overshoot is not None), float(max_deflection is not None),
+                        float(max_velocity_jump is not None)])
     return bounds, weights
-
-
-@jax.jit
-def _exact_stats(cmd):
-    """Exact extrema of an unshaped Segmented: peak |v|, peak |a|, min v, largest |velocity jump|, overshoot."""
-    return (cmd.peak_velocity, cmd.peak_acceleration, cmd.min_velocity, jnp.max(jnp.abs(cmd.velocity_jumps)),
-            cmd.max_overshoot)
 
 
 @jax.jit
@@ -477,59 +594,74 @@ def _grid_stats(full, base):
     L = full.distance
     s = jnp.sign(L)
     over = jnp.maximum(jnp.maximum(jnp.max(s * (y - L)), jnp.max(-s * y)), 0.0)
-    jump = jnp.max(jnp.abs(base.velocity_jumps)) * jnp.sum(jnp.abs(full.shaper.amplitudes))
-    return jnp.max(jnp.abs(v)), jnp.max(jnp.abs(full.acceleration(t))), jnp.min(v), jump, over
-
-
-def _stats(cmd, full):
-    """The command's extrema for the report: exact for a Segmented, grid-based (8001 points) with a shaper."""
-    vals = _grid_stats(full, cmd) if isinstance(full, Shaped) else _exact_stats(cmd)
-    return tuple(float(x) for x in vals)
+    return jnp.max(jnp.abs(v)), jnp.max(jnp.abs(full.acceleration(t))), jnp.min(v), over
 
 
 def _masks(max_segments):
     """[C, K_max] boolean masks, row c for the count K = c + 1."""
     k = np.arange(max_segments)
-    return jnp.asarray(k[None, :] < np.arange(1, max_segments + 1)[:, None])
+    return k[None, :] < np.arange(1, max_segments + 1)[:, None]
 
 
-def _run_counts(taus, omega, zeta, vtol, kind, max_segments, family, seeds, steps, n_band, n_time, window, distance,
-                cons, sh_amp, sh_time, lr, spread, seed, joint_starts, verbose):
+def _flat(x, B, C, S):
+    """[B, C, S, ...] -> [B C S, ...]."""
+    return np.reshape(x, (B * C * S,) + np.shape(x)[3:])
+
+
+def _run_counts(taus, omega, zeta, vtol, kind, distance, cons, sh_amp, sh_time, spec, family, seeds, lr, spread,
+                seed, joint_starts, verbose):
     """Optimise and score every segment count for every duration in one batch: dict of [B, C, S'] NumPy arrays.
 
     family="joint": the best ``joint_starts`` individual results per duration and count are refined in the
-    joint parameterisation (warm start: same command, excursions free) and appended as extra candidates.
+    joint parameterisation (warm start: same command, excursions free; the other starts are carried frozen,
+    so the batch keeps its shape and the kernel is not compiled again) and appended as extra candidates.
+    With a continuous-velocity request (``max_velocity_jump`` 0) the joint refinement holds L2_k = L_k.
     """
     t0 = time.time()
-    taus = jnp.asarray(taus, float)
-    B, C, K = taus.shape[0], max_segments, max_segments
+    taus = np.asarray(taus, float)
+    B, C, S, Km = taus.shape[0], spec.segments, seeds, spec.segments
     bounds, weights = _bounds_for(taus, distance, *cons)
+    cont = family == "joint" and cons[-1] is not None and bool(np.all(np.asarray(cons[-1], float) == 0.0))
+    rows = lambda x: jnp.asarray(_flat(np.broadcast_to(x, (B, C, S) + np.shape(x)[3:]), B, C, S))  # noqa: E731
+    masks = rows(_masks(C)[None, :, None, :])
+    tau_r = rows(taus[:, None, None])
+    bnd_r = {k: rows(v[:, None, None]) for k, v in bounds.items()}
     scalars = tuple(jnp.asarray(a, float) for a in (distance, omega, zeta, vtol))
-    masks = _masks(max_segments)
-    cfg = _Config(segments=K, symmetric=(kind == "symmetric"), steps=steps, n_band=n_band, n_time=n_time,
-                  window=window)
-    args = (masks, taus, *scalars, bounds, weights, sh_amp, sh_time)
+    sh = (jnp.asarray(sh_amp), jnp.asarray(sh_time))
     rng = np.random.default_rng(seed)
-    init = _init_params(rng, (B, C, seeds), K, spread)
-    gain = np.ones((B, C, seeds))
+    init = _init_params(rng, (B, C, S), Km, spread)
+    gain = np.ones((B, C, S))
     gain[:, :, 0] = 0.0  # start 0: the equal split, frozen (an exact candidate)
-    res = dict(_optimise(init, jnp.asarray(gain), *args, float(lr), jnp.asarray(False), cfg))
-    res.update(_score(res["params"], *args, jnp.asarray(False), window=window))
-    res = jax.tree.map(np.asarray, res)
-    res["score"] = res["insensitivities"][..., KINDS.index(kind)]
-    res["family"] = np.full(res["score"].shape, "individual", dtype=object)
+    w_ind = weights.copy()
+    if cont:
+        w_ind[5] = 0.0  # individual segments cannot be continuous: the joint refinement imposes it exactly
+
+    def call(init, gain, w, joint):
+        flat = {k: jnp.asarray(_flat(v, B, C, S)) for k, v in init.items()}
+        out = _run(flat, jnp.asarray(_flat(gain, B, C, S)), masks, tau_r, *scalars, bnd_r, jnp.asarray(w), *sh,
+                   jnp.asarray(float(lr)), jnp.asarray(joint), jnp.asarray(joint and cont),
+                   jnp.asarray(kind == "symmetric"), spec)
+        out = jax.tree.map(lambda a: np.asarray(a).reshape((B, C, S) + a.shape[1:]), out)
+        out["score"] = out["insensitivities"][..., KINDS.index(kind)]
+        out["family"] = np.full((B, C, S), "joint" if joint else "individual", dtype=object)
+        return out
+
+    res = call(init, gain, w_ind, False)
     if family == "joint":
-        n = min(joint_starts, seeds)
-        top = np.argsort(-_rank_key(res), axis=2, kind="stable")[:, :, :n]
-        init = {k: jnp.asarray(np.take_along_axis(res["params"][k], top[..., None], axis=2)) for k in ("a", "b", "h")}
-        init["x"] = jnp.asarray(np.take_along_axis(res["x"], top[..., None], axis=2))
-        jres = dict(_optimise(init, jnp.ones((B, C, n)), *args, float(lr), jnp.asarray(True), cfg))
-        jres.update(_score(jres["params"], *args, jnp.asarray(True), window=window))
-        jres = jax.tree.map(np.asarray, jres)
-        jres["score"] = jres["insensitivities"][..., KINDS.index(kind)]
-        jres["family"] = np.full(jres["score"].shape, "joint", dtype=object)
-        res = {k: np.concatenate([res[k], jres[k]], axis=2) if k != "params" else
-               {q: np.concatenate([res[k][q], jres[k][q]], axis=2) for q in res[k]} for k in res}
+        n = min(joint_starts, S)
+        order = np.argsort(-_rank_key(res), axis=2, kind="stable")
+        init = {k: np.take_along_axis(res["params"][k], order[..., None], axis=2) for k in ("a", "b", "h")}
+        init["x"] = np.take_along_axis(res["x"], order[..., None], axis=2)
+        jgain = np.zeros((B, C, S))
+        jgain[:, :, :n] = 1.0
+        jres = call(init, jgain, weights, True)
+        keep = np.arange(S) < n  # the frozen copies repeat individual candidates: drop them
+        res = {k: np.concatenate([res[k], jres[k][:, :, keep]], axis=2) if k != "params" else
+               {q: np.concatenate([res[k][q], jres[k][q][:, :, keep]], axis=2) for q in res[k]} for k in res}
+        if cont:  # individual candidates cannot meet max_velocity_jump = 0: mark them infeasible
+            ind = res["family"] == "individual"
+            jump = np.max(np.abs(res["jumps"]), axis=-1) / (abs(distance) / taus[:, None, None])
+            res["residual"] = np.where(ind, np.maximum(res["residual"], jump), res["residual"])
     if verbose:
         best = np.max(np.where(res["residual"] <= _FEAS_TOL, res["score"], -1.0), axis=2)
         print(f"  optimize_commands: {B} durations x K = 1..{C} x {res['score'].shape[2]} starts in "
@@ -543,17 +675,16 @@ def _rank_key(res):
     return np.where(feasible, res["score"], -1.0 - res["residual"])
 
 
-def _build(params, K, tau_seg, family, distance, omega, zeta):
-    """The unpadded K-segment Segmented of padded parameters (the same command as the padded one)."""
-    Kmax = params["a"].shape[-1]
-    p = {"a": jnp.asarray(params["a"][:K]), "b": jnp.asarray(params["b"][:K]),
-         "x": jnp.asarray(np.concatenate([params["x"][:K], params["x"][Kmax:Kmax + K]]))}
-    cmd, _ = _layout(p, jnp.asarray(tau_seg, float), family == "joint", jnp.asarray(distance, float),
-                     jnp.asarray(omega, float), jnp.asarray(zeta, float), jnp.ones(K, bool))
-    return cmd
+def _window_edge(kind, band, window):
+    lo, hi = band
+    at_hi = hi >= window[1] - 1e-12
+    at_lo = window[0] > 0 and lo <= window[0] + 1e-12
+    if kind == "symmetric":  # the narrower side sets the width
+        return bool((at_hi and hi - 1.0 <= 1.0 - lo + 1e-12) or (at_lo and 1.0 - lo <= hi - 1.0 + 1e-12))
+    return bool(at_hi or at_lo)
 
 
-def _select(res, b, tau, omega, zeta, vtol, kind, distance, sh_amp, sh_time, shaped, steps):
+def _select(res, b, tau, omega, zeta, vtol, kind, distance, sh_amp, sh_time, shaped, steps, window):
     """Pick the best feasible start over all counts for duration index b and build its CommandResult."""
     key = _rank_key(res)[b]  # [C, S]
     C = key.shape[0]
@@ -566,44 +697,113 @@ def _select(res, b, tau, omega, zeta, vtol, kind, distance, sh_amp, sh_time, sha
     i = int(idx[c])
     K = c + 1
     fam = str(res["family"][b, c, i])
-    params = {k: np.asarray(v[b, c, i]) for k, v in res["params"].items() if k in ("a", "b", "x")}
-    tau_seg = tau - float(np.max(np.asarray(sh_time)))
-    cmd = _build(params, K, tau_seg, fam, distance, omega, zeta)
-    full = Shaped(cmd, Shaper(sh_amp, sh_time)) if shaped else cmd
+    Km = res["d"].shape[-1]
+    x = res["x"][b, c, i]
+    # the winner exactly as scored (the padded layout's first K slots): no rebuild, nothing compiled
+    cmd = Segmented(jnp.asarray(float(distance)), jnp.asarray(res["d"][b, c, i, :K]),
+                    jnp.asarray(res["f"][b, c, i, :K]), jnp.asarray(x[:K]), jnp.asarray(x[Km:Km + K]))
+    full = Shaped(cmd, Shaper(jnp.asarray(sh_amp), jnp.asarray(sh_time))) if shaped else cmd
     ins = {k: float(res["insensitivities"][b, c, i, j]) for j, k in enumerate(KINDS)}
-    pv, pa, vmin, jump, over = _stats(cmd, full)
+    jumps = res["jumps"][b, c, i, :K + 1]
+    gain = float(np.sum(np.abs(sh_amp)))
+    jump = float(np.max(np.abs(jumps))) * (gain if shaped else 1.0)
+    pa_between = float(res["peak_acceleration"][b, c, i])
+    if shaped:
+        pv, pa_between, vmin, over = (float(v) for v in _grid_stats(full, cmd))
+    else:
+        pv, vmin, over = (float(res[k][b, c, i]) for k in ("peak_velocity", "min_velocity", "max_overshoot"))
+    continuous = jump <= 1e-9 * abs(distance) / tau
     resid = float(res["residual"][b, c, i])
+    best = ins[kind]
+    agree = int(np.sum(feas & (res["score"][b] >= best - _AGREE_TOL)))
     width = max(float(res["surrogate"][b, c, i]), 1e-2)
-    converged = bool(resid <= _FEAS_TOL and float(res["change"][b, c, i]) <= _CHANGE_TOL * width)
+    band = tuple(float(v) for v in res["band"][b, c, i])
     periods = tau * omega * math.sqrt(1.0 - zeta**2) / (2 * math.pi)
     return CommandResult(
         command=full, segments=K, family=fam, kind=kind, vtol=float(vtol), omega=float(omega), zeta=float(zeta),
-        duration=float(tau), insensitivity=ins[kind], insensitivities=ins, efficiency=ins[kind] / periods,
-        peak_velocity=pv, peak_acceleration=pa, max_velocity_jump=jump, min_velocity=vmin, max_overshoot=over,
-        max_deflection=float(res["max_deflection"][b, c, i]), constraint_residual=resid, converged=converged,
-        iterations=int(steps), surrogate_width=float(res["surrogate"][b, c, i]), per_segments=per)
+        duration=float(tau), insensitivity=best, insensitivities=ins, efficiency=best / periods,
+        peak_velocity=pv, peak_acceleration=pa_between if continuous else math.inf, max_velocity_jump=jump,
+        min_velocity=vmin, max_overshoot=over, max_deflection=float(res["max_deflection"][b, c, i]),
+        constraint_residual=resid, converged=bool(resid <= _FEAS_TOL and agree >= 2), iterations=int(steps),
+        surrogate_width=float(res["surrogate"][b, c, i]), per_segments=per,
+        peak_acceleration_between_jumps=pa_between, velocity_jumps=tuple(float(v) for v in jumps),
+        continuous_velocity=bool(continuous), band=band, window=tuple(window),
+        window_edge=_window_edge(kind, band, window), agreement=agree, starts=int(feas.size),
+        stationarity=float(res["change"][b, c, i]) / width)
+
+
+def _report(results, on_fail, name):
+    """Apply the failure policy to unverified results; flag bands cut at the window edge (warn unless ignore)."""
+    if on_fail == "ignore":
+        return results
+    bad = [r for r in results if not r.converged]
+    if bad:
+        r = bad[0]
+        msg = (f"{name}: {len(bad)} of {len(results)} result(s) not verified (duration {r.duration:.6g} s: "
+               f"{r.failure()})" + ("; increase steps or seeds" if r.constraint_residual <= _FEAS_TOL else ""))
+        if on_fail == "raise":
+            raise RuntimeError(msg)
+        warnings.warn(msg, RuntimeWarning, stacklevel=3)
+    cut = [r for r in results if r.window_edge]
+    if cut:
+        r = cut[0]
+        warnings.warn(f"{name}: the {r.kind} band of {len(cut)} of {len(results)} result(s) ends at the window edge "
+                      f"(duration {r.duration:.6g} s: band [{r.band[0]:.4g}, {r.band[1]:.4g}] in window "
+                      f"{tuple(r.window)}), so insensitivity {r.insensitivity:.4g} is only a lower bound: pass a "
+                      f"wider window=", RuntimeWarning, stacklevel=3)
+    return results
+
+
+_DEFAULTS = dict(family="individual", distance=1.0, max_velocity=None, velocity_ratio=6.0, max_acceleration=None,
+                 monotone=False, max_overshoot=None, max_deflection=None, max_velocity_jump=None, shaper=None,
+                 seeds=16, steps=600, n_band=32, n_time=48, window=(0.0, 2.0), lr=0.05, spread=0.7, seed=0,
+                 joint_starts=4, verbose=False)
 
 
 def optimize_commands(durations, omega, zeta=0.0, vtol=0.05, kind="symmetric", max_segments=8, *,
                       family="individual", distance=1.0, max_velocity=None, velocity_ratio=6.0,
-                      max_acceleration=None, monotone=False, max_overshoot=None, max_deflection=None, shaper=None,
-                      seeds=16, steps=600, n_band=32, n_time=48, window=(0.0, 2.0), lr=0.05, spread=0.7, seed=0,
-                      joint_starts=4, verbose=False, warn=True):
-    """:func:`optimize_command` for several durations at once (vmapped over durations): a list of results."""
+                      max_acceleration=None, monotone=False, max_overshoot=None, max_deflection=None,
+                      max_velocity_jump=None, shaper=None, seeds=16, steps=600, n_band=32, n_time=48,
+                      window=(0.0, 2.0), lr=0.05, spread=0.7, seed=0, joint_starts=4, verbose=False, on_fail=None,
+                      warn=None):
+    """:func:`optimize_command` for several ``durations`` (seconds) at once, in one batch: a list of results.
+
+    Under ``jax.jit`` / ``vmap`` / ``grad`` / ``jacfwd`` in ``omega``, ``zeta`` or ``vtol`` it returns the
+    scores instead (array [len(durations)], the insensitivity of kind ``kind`` of each chosen layout; see
+    :func:`optimize_command`).
+    """
+    on_fail = _resolve_on_fail(on_fail, warn)
+    if _v.is_traced(durations):
+        raise ValueError("durations must be concrete (they set the batch); omega, zeta and vtol may be traced")
+    opts = dict(family=family, distance=distance, max_velocity=max_velocity, velocity_ratio=velocity_ratio,
+                max_acceleration=max_acceleration, monotone=monotone, max_overshoot=max_overshoot,
+                max_deflection=max_deflection, max_velocity_jump=max_velocity_jump, shaper=shaper, seeds=seeds,
+                steps=steps, n_band=n_band, n_time=n_time, window=window, lr=lr, spread=spread, seed=seed,
+                joint_starts=joint_starts, verbose=verbose)
+    if _v.is_traced((omega, zeta, vtol)):
+        return _traced_scores(np.atleast_1d(np.asarray(durations, float)), omega, zeta, vtol, kind, max_segments,
+                              opts)
+    return _optimize(durations, omega, zeta, vtol, kind, max_segments, on_fail, "optimize_commands", **opts)
+
+
+def _optimize(durations, omega, zeta, vtol, kind, max_segments, on_fail, name, *, family, distance, max_velocity,
+              velocity_ratio, max_acceleration, monotone, max_overshoot, max_deflection, max_velocity_jump, shaper,
+              seeds, steps, n_band, n_time, window, lr, spread, seed, joint_starts, verbose):
     max_segments, seeds, steps, n_band, n_time, window, sh_amp, sh_time = _prepare(
         omega, zeta, vtol, kind, max_segments, family, seeds, steps, n_band, n_time, window, distance,
-        max_velocity, velocity_ratio, max_acceleration, max_overshoot, max_deflection, shaper, lr, spread)
+        max_velocity, velocity_ratio, max_acceleration, max_overshoot, max_deflection, shaper, lr, spread,
+        max_velocity_jump)
     taus = np.atleast_1d(np.asarray(durations, float))
     if taus.ndim != 1 or taus.size == 0:
         raise ValueError(f"durations has shape {taus.shape}: allowed is a non-empty 1-D array")
-    for name, val in (("max_velocity", max_velocity), ("velocity_ratio", velocity_ratio),
-                      ("max_acceleration", max_acceleration), ("max_overshoot", max_overshoot),
-                      ("max_deflection", max_deflection)):
+    for pname, val in (("max_velocity", max_velocity), ("velocity_ratio", velocity_ratio),
+                       ("max_acceleration", max_acceleration), ("max_overshoot", max_overshoot),
+                       ("max_deflection", max_deflection), ("max_velocity_jump", max_velocity_jump)):
         if val is not None and np.size(val) not in (1, taus.size):
-            raise ValueError(f"{name} has {np.size(val)} values: allowed is a scalar or one per duration "
+            raise ValueError(f"{pname} has {np.size(val)} values: allowed is a scalar or one per duration "
                              f"({taus.size})")
     _v.check_positive("duration", taus)
-    T_sh = float(np.max(np.asarray(sh_time)))
+    T_sh = float(np.max(sh_time))
     if np.any(taus <= T_sh):
         raise ValueError(f"duration={float(taus.min())!r} is invalid with this shaper: allowed range is duration > "
                          f"{T_sh!r} (the shaper's duration)")
@@ -611,79 +811,139 @@ def optimize_commands(durations, omega, zeta=0.0, vtol=0.05, kind="symmetric", m
         raise ValueError(f"monotone has {np.size(monotone)} values: allowed is one bool or one per duration "
                          f"({taus.size})")
     cons = (max_velocity, velocity_ratio, max_acceleration, max_overshoot, max_deflection,
-            np.asarray(monotone, bool))
-    res = _run_counts(taus, float(omega), float(zeta), float(vtol), kind, max_segments, family, seeds, steps,
-                      n_band, n_time, window, float(distance), cons, sh_amp, sh_time, lr, spread, int(seed),
-                      _v.check_count("joint_starts", joint_starts), bool(verbose))
+            np.asarray(monotone, bool), max_velocity_jump)
+    spec = _Spec(segments=max_segments, steps=steps, n_band=n_band, n_time=n_time,
+                 window=window, n_grid=_N_GRID, deflection=max_deflection is not None)
+    res = _run_counts(taus, float(omega), float(zeta), float(vtol), kind, float(distance), cons, sh_amp, sh_time,
+                      spec, family, seeds, lr, spread, int(seed), _v.check_count("joint_starts", joint_starts),
+                      bool(verbose))
     results = [_select(res, b, float(tau), float(omega), float(zeta), float(vtol), kind, float(distance),
-                       sh_amp, sh_time, shaper is not None, steps) for b, tau in enumerate(taus)]
-    if warn:
-        bad = [r.duration for r in results if not r.converged]
-        if bad:
-            warnings.warn(f"optimize_command: {len(bad)} of {len(results)} optimisations did not converge "
-                          f"(durations {np.round(bad, 4).tolist()}); see CommandResult.constraint_residual", RuntimeWarning,
-                          stacklevel=2)
-    return results
+                       sh_amp, sh_time, shaper is not None, steps, window) for b, tau in enumerate(taus)]
+    return _report(results, on_fail, name)
 
 
 def optimize_command(duration, omega, zeta=0.0, vtol=0.05, kind="symmetric", max_segments=8, **options):
     """The segment count and layout that maximise insensitivity of a smooth command of fixed ``duration``.
 
+    Units: ``duration`` in seconds, ``omega`` in rad/s (the rule of every entry that takes omega).
     Searches K = 1..``max_segments`` segments of :func:`jshape.commands.segmented`
     (all counts and ``seeds`` starts in one vmapped, once-compiled batch;
     ``family="individual"``, every segment zero-vibration by eq. 2.34) or,
     with ``family="joint"``, :func:`jshape.commands.segmented_joint` (only the
     whole command zero-vibration; warm-started from the individual optimum).
     Options: ``distance`` (1.0), ``max_velocity``, ``velocity_ratio`` (6.0:
-    peak |v| <= 6 |L|/tau; None disables), ``max_acceleration``,
+    peak |v| <= 6 |L|/tau; None disables), ``max_acceleration`` (between
+    velocity jumps), ``max_velocity_jump`` (largest velocity jump at t = 0, a
+    boundary or the end, in distance/s; 0 = continuous velocity, which needs
+    ``family="joint"``: every segment then starts and ends at v = 0),
     ``monotone``, ``max_overshoot``, ``max_deflection`` (fraction of |L|;
     with :func:`optimize_commands` every bound, and ``monotone``, may also
     be given per duration),
     ``shaper`` (a fixed :class:`jshape.Shaper` convolved with the segments,
     the hybrid idea; the segments then last duration - shaper.duration),
-    ``seeds``, ``steps``, ``n_band``, ``n_time``, ``window``, ``lr``,
-    ``spread``, ``seed``.  Returns a :class:`CommandResult`; warns
-    (RuntimeWarning) when it did not converge.  With ``duration=None`` and
+    ``seeds``, ``steps``, ``n_band``, ``n_time``, ``window`` (the r range
+    scanned, (0, 2); a band cut at its edge is flagged and warned about),
+    ``lr``, ``spread``, ``seed``, ``on_fail`` ("warn" default, "raise" a
+    RuntimeError, "ignore"; the older ``warn=True/False`` maps to warn/ignore)
+    applied when the result is not verified (:attr:`CommandResult.converged`).
+    Returns a :class:`CommandResult`.  With ``duration=None`` and
     ``required=x`` solves the dual problem (:func:`shortest_command`).
+
+    Under ``jax.jit``, ``jax.vmap``, ``jax.grad`` or ``jax.jacfwd`` in ``omega``, ``zeta`` or ``vtol`` it
+    returns the **score**: the insensitivity (kind ``kind``) of the chosen layout, a traced scalar.  The
+    search runs on the host (``jax.pure_callback``, concrete values); the chosen layout (segment durations
+    in seconds and fractions; the excursions follow eq. 2.34, or the joint projection, at the traced mode)
+    is then scored by the exact insensitivity kernel, so derivatives are those of the chosen layout's
+    insensitivity with the layout held fixed -- by the envelope theorem the derivative of the optimum where
+    no constraint is active.
     """
     if duration is None:
         required = options.pop("required", None)
         if required is None:
             raise ValueError("duration=None is invalid without required=<insensitivity>: allowed is duration > 0")
         return shortest_command(required, omega, zeta, vtol, kind, max_segments, **options)
+    if _v.is_traced(duration):
+        raise ValueError("duration must be concrete: omega, zeta and vtol may be traced")
     _v.check_positive("duration", duration)
     if np.ndim(duration) != 0:
         raise ValueError("duration must be a scalar: use optimize_commands for several durations")
-    warn = options.pop("warn", True)
-    res = optimize_commands(np.atleast_1d(float(duration)), omega, zeta, vtol, kind, max_segments, warn=False,
-                            **options)[0]
-    if warn and not res.converged:
-        warnings.warn(f"optimize_command did not converge (constraint residual {res.constraint_residual:.3g}); "
-                      "increase steps or seeds", RuntimeWarning, stacklevel=2)
-    return res
+    on_fail = _resolve_on_fail(options.pop("on_fail", None), options.pop("warn", None))
+    unknown = set(options) - set(_DEFAULTS)
+    if unknown:
+        raise ValueError(f"option {sorted(unknown)[0]!r} is invalid: allowed options are {sorted(_DEFAULTS)}")
+    opts = {**_DEFAULTS, **options}
+    if _v.is_traced((omega, zeta, vtol)):
+        return _traced_scores(np.atleast_1d(float(duration)), omega, zeta, vtol, kind, max_segments, opts)[0]
+    return _optimize(np.atleast_1d(float(duration)), omega, zeta, vtol, kind, max_segments, on_fail,
+                     "optimize_command", **opts)[0]
+
+
+def _traced_scores(taus, omega, zeta, vtol, kind, max_segments, opts):
+    """optimize_commands' scores under tracing: host search (pure_callback), exact score of the chosen layout."""
+    _v.check_choice("kind", kind, KINDS)
+    Km = _v.check_count("max_segments", max_segments)
+    B = taus.size
+    window = _v.check_window(opts["window"])
+    cont = opts["max_velocity_jump"] is not None and bool(np.all(np.asarray(opts["max_velocity_jump"]) == 0.0))
+
+    def host(w, z, v):
+        rs = _optimize(taus, float(w), float(z), float(v), kind, Km, "ignore", "optimize_commands", **opts)
+        d, f, x = np.zeros((B, Km)), np.zeros((B, Km)), np.zeros((B, 2 * Km))
+        joint = np.zeros(B, bool)
+        for i, r in enumerate(rs):
+            seg = r._segmented
+            k = r.segments
+            d[i, :k], f[i, :k] = np.asarray(seg.durations), np.asarray(seg.fractions)
+            x[i, :k], x[i, Km:Km + k] = np.asarray(seg.cycloid), np.asarray(seg.versine)
+            joint[i] = r.family == "joint"
+        return d, f, x, joint
+
+    shapes = (jax.ShapeDtypeStruct((B, Km), jnp.float64), jax.ShapeDtypeStruct((B, Km), jnp.float64),
+              jax.ShapeDtypeStruct((B, 2 * Km), jnp.float64), jax.ShapeDtypeStruct((B,), bool))
+    sg = jax.lax.stop_gradient
+    d, f, x, joint = jax.pure_callback(host, shapes, sg(omega), sg(zeta), sg(vtol), vmap_method="sequential")
+    omega, zeta, vtol = (jnp.asarray(a, float) for a in (omega, zeta, vtol))
+    dist = jnp.asarray(float(opts["distance"]))
+    sh = opts["shaper"]
+    sh_amp = jnp.ones(1) if sh is None else jnp.asarray(sh.amplitudes, float)
+    sh_time = jnp.zeros(1) if sh is None else jnp.asarray(sh.times, float)
+    spec = K.BandSpec(kind, window, _N_GRID, _HUMP_TOL, _MAX_CROSSINGS)
+
+    def one(d, f, x, jt):
+        mask = d > 0
+        cmd = _command(d, f, x, mask, jt, jt & cont, dist, omega, zeta)
+        full = Shaped(_Padded(cmd, mask), Shaper(sh_amp, sh_time))
+        return K.insensitivity_value(full, omega, zeta, vtol, spec)
+
+    return jax.vmap(one)(d, f, x, joint)
 
 
 def shortest_command(required, omega, zeta=0.0, vtol=0.05, kind="symmetric", max_segments=8, *,
                      durations=None, bisections=6, **options):
     """The dual problem: the shortest smooth command whose insensitivity (``kind``) reaches ``required``.
 
-    A coarse scan over ``durations`` (default 0.3 to 4 T_d in steps of 0.1
-    T_d, all optimised in one vmapped batch) finds the first duration whose
-    optimum reaches ``required``; ``bisections`` bisection steps on the
-    duration between it and its predecessor refine it.  Returns the
-    :class:`CommandResult` at the shortest duration found to reach the
-    target (``result.target`` is set).  Raises ValueError if no scanned
-    duration reaches it.  The optimum is not guaranteed monotone in the
-    duration (local optima), so the answer is the shortest *found*.
+    A coarse scan over ``durations`` (seconds; default 0.3 to 4 T_d in steps of 0.1 T_d, all optimised in
+    one batch) finds the first duration whose optimum reaches ``required``; the interval between it and its
+    predecessor is then refined by multisection with the scan's batch size (each round evaluates as many
+    durations as the scan, so the compiled kernel is reused; rounds are chosen to refine at least as much
+    as ``bisections`` bisection steps).  Returns the :class:`CommandResult` at the shortest duration found
+    to reach the target (``result.target`` is set).  Raises ValueError if no scanned duration reaches it.
+    The optimum is not guaranteed monotone in the duration (local optima), so the answer is the shortest
+    *found*.  ``on_fail`` applies to the returned result.
     """
     _v.check_positive("required", required)
     _v.check_positive("omega", omega)
     _v.check_zeta(zeta)
     bisections = _v.check_count("bisections", bisections, minimum=0)
+    on_fail = _resolve_on_fail(options.pop("on_fail", None), options.pop("warn", None))
     Td = 2 * math.pi / (float(omega) * math.sqrt(1.0 - float(zeta) ** 2))
     grid = np.arange(0.3, 4.0001, 0.1) * Td if durations is None else np.sort(np.asarray(durations, float))
-    warn = options.pop("warn", True)
-    scan = optimize_commands(grid, omega, zeta, vtol, kind, max_segments, warn=False, **options)
+    opts = {**_DEFAULTS, **options}
+
+    def batch(taus):
+        return _optimize(taus, omega, zeta, vtol, kind, max_segments, "ignore", "shortest_command", **opts)
+
+    scan = batch(grid)
     ok = [i for i, r in enumerate(scan) if r.insensitivity >= required and r.constraint_residual <= _FEAS_TOL]
     if not ok:
         best = max(r.insensitivity for r in scan)
@@ -693,15 +953,18 @@ def shortest_command(required, omega, zeta=0.0, vtol=0.05, kind="symmetric", max
     best = scan[i]
     lo = grid[i - 1] if i > 0 else 0.5 * grid[0]
     hi = grid[i]
-    for _ in range(bisections):
-        mid = 0.5 * (lo + hi)
-        r = optimize_commands(np.atleast_1d(mid), omega, zeta, vtol, kind, max_segments, warn=False, **options)[0]
-        if r.insensitivity >= required and r.constraint_residual <= _FEAS_TOL:
-            hi, best = mid, r
+    n = grid.size
+    rounds = math.ceil(bisections / math.log2(n + 1)) if bisections else 0
+    for _ in range(rounds):
+        mids = lo + (hi - lo) * np.arange(1, n + 1) / (n + 1)
+        rs = batch(mids)
+        good = [j for j, r in enumerate(rs) if r.insensitivity >= required and r.constraint_residual <= _FEAS_TOL]
+        if good:
+            j = good[0]
+            best, hi = rs[j], mids[j]
+            lo = mids[j - 1] if j > 0 else lo
         else:
-            lo = mid
+            lo = mids[-1]
     best = dataclasses.replace(best, target=float(required))
-    if warn and not best.converged:
-        warnings.warn("shortest_command: the optimisation at the returned duration did not converge", RuntimeWarning,
-                      stacklevel=2)
+    _report([best], on_fail, "shortest_command")
     return best
