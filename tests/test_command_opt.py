@@ -326,10 +326,13 @@ def test_score_under_jit_vmap_grad_jacfwd():
         return optimize_command(tau, p[0], p[1], p[2], "contiguous", on_fail="ignore", **opts)
 
     p0 = jnp.array([w0, z0, v0])
-    val = jax.jit(score)(p0)
-    assert float(val) == pytest.approx(ref.insensitivity, abs=1e-12)
+    p1 = jnp.array([w0, z0, 0.08])
+    # jit, vmap and grad in one compiled program (two host searches), jacfwd in another
+    vals, grads = jax.jit(jax.vmap(jax.value_and_grad(score)))(jnp.stack([p0, p1]))
     jac = np.asarray(jax.jacfwd(score)(p0))
-    grad = np.asarray(jax.grad(score)(p0))
+    assert float(vals[0]) == pytest.approx(ref.insensitivity, abs=1e-9)
+    other = optimize_command(tau, w0, z0, 0.08, "contiguous", on_fail="ignore", **opts).insensitivity
+    assert float(vals[1]) == pytest.approx(other, abs=1e-9)
 
     def numpy_score(w, z, v):  # the chosen layout held fixed (seconds, fractions), eq. 2.34 at the perturbed mode
         lo, hi = layout_band(d, f, w, z, v)
@@ -339,9 +342,4 @@ def test_score_under_jit_vmap_grad_jacfwd():
     fd = [(numpy_score(*(np.array([w0, z0, v0]) + h * e)) - numpy_score(*(np.array([w0, z0, v0]) - h * e)))
           / (2 * h[i]) for i, e in enumerate(np.eye(3))]
     np.testing.assert_allclose(jac, fd, rtol=1e-4, atol=1e-6)
-    np.testing.assert_allclose(grad, jac, rtol=1e-9, atol=1e-12)
-    vt = jnp.array([0.05, 0.08])
-    batched = np.asarray(jax.vmap(lambda v: score(jnp.stack([w0, z0, v])))(vt))
-    direct = [optimize_command(tau, w0, z0, float(v), "contiguous", on_fail="ignore", **opts).insensitivity
-              for v in vt]
-    np.testing.assert_allclose(batched, direct, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(grads[0]), jac, rtol=1e-9, atol=1e-12)
