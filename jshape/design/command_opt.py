@@ -27,26 +27,35 @@ small safety margin, and mu increased geometrically (1e1 -> 1e5) over the run
 (continuation).  Layouts are parameterised by unconstrained logits:
 durations = tau softmax(a), fractions = softmax(b).
 
-*Exact ranking.*  Every start's final layout is scored with the exact
-:func:`jshape.insensitivity` kernels (grid + bisection, all three kinds) and
-the exact constraint values; the best feasible layout over all starts and
-segment counts wins.
+*Exact ranking.*  Every start's final layout is scored in the same compiled
+kernel with the exact transform (``jshape._kernels.phi1``) and the rules of
+:func:`jshape.insensitivity` (one 8001-point scan shared by the contiguous,
+symmetric and total kinds; every crossing refined by bisection) and the exact
+constraint values; the best feasible layout over all starts and segment
+counts wins and is returned exactly as scored (nothing rebuilt).
+``converged`` means verified: feasible within 1e-3 and the best score
+reproduced within 1e-3 by at least two starts.
 
-*Batching.*  Durations, segment counts and starts are three ``vmap`` axes of
-one compiled kernel: every layout is padded to K_max = ``max_segments``
-segments, and a count K masks the slots k >= K (softmax logits -inf, so their
-duration and fraction are exactly 0; their cycloid and versine excursions
-are 0, so they add nothing to the transform or the constraints).  Start 0 of
-every count is the equal split kept frozen (an exact candidate: the thesis's
-M-CPRVPR when K = n), start 1 the equal split optimised, the others random
-logits.  One compilation serves every count, duration batch of the same size
-and both families (``joint`` is a traced flag).  The winner is rebuilt
-unpadded as a K-segment :class:`jshape.commands.Segmented`.
+*Batching.*  Durations, segment counts and starts are flattened into one
+``vmap`` axis of one compiled kernel (rows = duration x count x start): every
+layout is padded to K_max = ``max_segments`` segments, and a count K masks the
+slots k >= K (softmax logits -inf, so their duration and fraction are exactly
+0; their cycloid and versine excursions are 0, so they add nothing to the
+transform or the constraints).  Start 0 of every count is the equal split kept
+frozen (an exact candidate: the thesis's M-CPRVPR when K = n), start 1 the
+equal split optimised, the others random logits.  The static options live in
+one frozen :class:`_Spec`; the family, the kind, the continuity flag and every
+bound are traced, so one compilation serves every count, kind, both families,
+the joint refinement (same batch shape: the starts not refined ride along
+frozen) and ``shortest_command``'s refinement (multisection with the scan's
+batch size).
 
 Constraints (options; each evaluated exactly for the ranking)
 -------------------------------------------------------------
 ``max_velocity``, ``velocity_ratio`` (peak |v| <= ratio * |L| / tau),
-``max_acceleration`` (between velocity jumps), ``monotone`` (v >= 0),
+``max_acceleration`` (between velocity jumps), ``max_velocity_jump`` (every
+jump, the ends included; 0 = continuous velocity, exact in the joint
+family's projection), ``monotone`` (v >= 0),
 ``max_overshoot`` (distance units), ``max_deflection`` (max |delta(t)| during
 the move, the mode's deflection relative to the command, as a fraction of
 |L|).  Velocity and acceleration extrema are exact per segment (each segment
