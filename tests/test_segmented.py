@@ -347,3 +347,20 @@ def test_bad_input_of_the_variants():
         segmented_shaped(1.0, [1.0, 2.0], [0.5, 0.5], W, 0.0, shaper="zv")
     # the duration check accepts a matching total
     assert float(segmented(1.0, [1.0, 2.0], [0.5, 0.5], W, duration=3.0).duration) == 3.0
+
+
+def test_surface_on_a_uniform_grid_matches_gauss_legendre():
+    # sensitivity_surface of a segment command on an evenly spaced omega grid takes the factorised
+    # boundary-exponential kernel; reference: eq. 2.6 from the Gauss-Legendre transform of the NumPy velocity,
+    # on a grid through an undamped mode exactly at segment 0's rate (2 pi / 1.0 s), where the series is used
+    cmd = segmented(1.0, [1.0, 2.0, 1.5], [0.3, 0.45, 0.25], W, 0.03)
+    step = (2 * np.pi - 1.0) / 40
+    omegas = 1.0 + step * np.arange(81)  # omegas[40] = 2 pi (to rounding)
+    zetas = np.array([0.0, 0.03, 0.2])
+    V = np.asarray(jshape.sensitivity_surface(cmd, omegas, zetas))
+    ref = np.array([[numpy_V(cmd, w, z) for w in omegas] for z in zetas])
+    np.testing.assert_allclose(V, ref, atol=1e-12)
+    m = mcprvpr(1.0, 4.0, W, 0.05, 4)  # a TrigSegments (M-CPRVPR4) takes the same kernel
+    Vm = np.asarray(jshape.sensitivity_surface(m, omegas, zetas))
+    refm = np.array([[numpy_V(m, w, z) for w in omegas] for z in zetas])
+    np.testing.assert_allclose(Vm, refm, atol=1e-12)

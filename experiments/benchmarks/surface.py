@@ -28,8 +28,9 @@ variants (not part of jshape, to find where the time goes)
     exp(omega_k g_j) = exp(omega_(a B) g_j) exp(omega_b g_j) with k = a B + b, so
     2 sqrt(n) x J exponentials and a batched complex matrix product replace
     n x J exponentials (exact to rounding; needs a linspace grid); the same
-    in NumPy; for the command, ``jit expm1-phi1``: the segment transform with
-    the expm1 identity instead of jshape's Horner series + where.
+    in NumPy; for the command, ``jit expm1-phi1``: the direct segment transform
+    with the expm1 identity (jshape's own surface kernel for segment commands on
+    a uniform grid now uses factorised boundary exponentials instead, D36).
 
 Prints medians over ``--repeats`` runs, each implementation's ratio to NumPy
 and its max abs difference from NumPy.  Usage::
@@ -354,7 +355,8 @@ def main(argv=None):
     ratio_cmd = rows[0][2] / rows[1][2]
     print("\nratios are numpy median / implementation median (> 1: faster than NumPy); compile/1st = first call minus median")
     print(f"summary: jshape.sensitivity_surface is {ratio_shaper:.2f}x NumPy for ZVDDD (target 5x: "
-          f"{'reached' if ratio_shaper >= 5 else 'not reached'}) and {ratio_cmd:.2f}x for M-CPRVPR4; "
+          f"{'reached' if ratio_shaper >= 5 else 'not reached'}) and {ratio_cmd:.2f}x for M-CPRVPR4 (target 10x: "
+          f"{'reached' if ratio_cmd >= 10 else 'not reached'}; factorised boundary exponentials, D36); "
           f"the factorised-grid formulation reaches {ratio_fact:.1f}x (JAX) / {ratio_fact_np:.1f}x (NumPy) for ZVDDD")
     return 0
 
