@@ -360,7 +360,7 @@ def test_surface_on_a_uniform_grid_matches_gauss_legendre():
     V = np.asarray(jshape.sensitivity_surface(cmd, omegas, zetas))
     ref = np.array([[numpy_V(cmd, w, z) for w in omegas] for z in zetas])
     np.testing.assert_allclose(V, ref, atol=1e-12)
-    m = mcprvpr(1.0, 4.0, W, 0.05, 4)  # a TrigSegments (M-CPRVPR4) takes the same kernel
+    m = mcprvpr(1.0, 4.5, W, 0.05, 3)  # a TrigSegments (M-CPRVPR3) takes the same kernel
     Vm = np.asarray(jshape.sensitivity_surface(m, omegas, zetas))
     refm = np.array([[numpy_V(m, w, z) for w in omegas] for z in zetas])
     np.testing.assert_allclose(Vm, refm, atol=1e-12)

@@ -947,6 +947,9 @@ def shortest_command(required, omega, zeta=0.0, vtol=0.05, kind="symmetric", max
     on_fail = _resolve_on_fail(options.pop("on_fail", None), options.pop("warn", None))
     Td = 2 * math.pi / (float(omega) * math.sqrt(1.0 - float(zeta) ** 2))
     grid = np.arange(0.3, 4.0001, 0.1) * Td if durations is None else np.sort(np.asarray(durations, float))
+    unknown = set(options) - set(_DEFAULTS)
+    if unknown:
+        raise ValueError(f"option {sorted(unknown)[0]!r} is invalid: allowed options are {sorted(_DEFAULTS)}")
     opts = {**_DEFAULTS, **options}
 
     def batch(taus):
