@@ -426,7 +426,8 @@ class CommandResult:
     constraints (exact, 0 when feasible).  ``converged`` means a verified
     point: feasible within 1e-3 **and** the best exact score reproduced by at
     least two of the starts (``agreement`` counts the starts, over all segment
-    counts, within 1e-3 of the best; no start found better, by construction).
+    counts and of the winner's family, within 1e-3 of the best; no start found
+    better, by construction).
     ``stationarity`` is the relative change of the surrogate band width over
     the last 10 % of ``iterations`` (reported, not part of the test).
 
@@ -724,7 +725,10 @@ def _select(res, b, tau, omega, zeta, vtol, kind, distance, sh_amp, sh_time, sha
     continuous = jump <= 1e-9 * abs(distance) / tau
     resid = float(res["residual"][b, c, i])
     best = ins[kind]
-    agree = int(np.sum(feas & (res["score"][b] >= best - _AGREE_TOL)))
+    # independent evidence only: starts of the winner's own family (a joint refinement of an individual start is
+    # not a second search)
+    same = res["family"][b] == fam
+    agree = int(np.sum(feas & same & (res["score"][b] >= best - _AGREE_TOL)))
     width = max(float(res["surrogate"][b, c, i]), 1e-2)
     band = tuple(float(v) for v in res["band"][b, c, i])
     periods = tau * omega * math.sqrt(1.0 - zeta**2) / (2 * math.pi)
@@ -737,7 +741,7 @@ def _select(res, b, tau, omega, zeta, vtol, kind, distance, sh_amp, sh_time, sha
         surrogate_width=float(res["surrogate"][b, c, i]), per_segments=per,
         peak_acceleration_between_jumps=pa_between, velocity_jumps=tuple(float(v) for v in jumps),
         continuous_velocity=bool(continuous), band=band, window=tuple(window),
-        window_edge=_window_edge(kind, band, window), agreement=agree, starts=int(feas.size),
+        window_edge=_window_edge(kind, band, window), agreement=agree, starts=int(np.sum(same)),
         stationarity=float(res["change"][b, c, i]) / width)
 
 
