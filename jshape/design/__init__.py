@@ -18,6 +18,8 @@ _EXPORTS = {
     "solve": "recipes",
     "solve_batch": "recipes",
     "FAMILIES": "recipes",
+    "NoSolutionError": "recipes",
+    "DesignWarning": "recipes",
     "Problem": "solver",
     "SolveResult": "solver",
     "solve_problem": "solver",

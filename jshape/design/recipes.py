@@ -625,7 +625,26 @@ class NoSolutionError(ValueError, RuntimeError):
 
     A ``ValueError`` (the request is outside the family's domain, not a solver
     failure); also a ``RuntimeError`` for code written against the earlier
-    "did not converge" error."""
+    "did not converge" error.  ``failures``: one dict per element that did not
+    converge (see :class:`DesignWarning`)."""
+
+    def __init__(self, msg, failures=()):
+        super().__init__(msg)
+        self.failures = list(failures)
+
+
+class DesignWarning(RuntimeWarning):
+    """The warning of ``solve`` / ``solve_batch`` with ``on_fail="warn"``.
+
+    ``failures``: one dict per element that did not converge, with ``index``,
+    ``zeta``, ``vtol`` (the request), ``cause`` (why the family's branch ends
+    before the request -- then the family has no solution there on its branch --
+    or None: a solver failure) and ``reached_zeta``, ``reached_vtol`` (the last
+    point of the continuation path that was solved)."""
+
+    def __init__(self, msg, failures=()):
+        super().__init__(msg)
+        self.failures = list(failures)
 
 
 @jax.jit
@@ -648,23 +667,85 @@ _CAUSES = ("two impulse times merge", "an amplitude reaches zero", "two of its z
            "a hump between its outer zeros rises above vtol")
 
 
-def _diagnose(fam, res, i, reached):
-    """Why element i stopped: a cause when the branch ends there (a filter about to fail or a fold), else None."""
-    x = _decisions(fam, jax.tree_util.tree_map(lambda a: np.asarray(a)[i:i + 1], res))[0]
-    worst, cond = (np.asarray(a) for a in _filters(_spec(fam.name), jnp.asarray(x), float(reached[0]),
-                                                   float(reached[1])))
+def _spurious_hump(fam, A, s, f, zeta):
+    """Largest residual vibration V (eq. 2.6, NumPy, dense grid) of an EI-type root between its outer zeros
+    *away from* its designed humps (normalised times ``s``, free frequencies ``f``), relative to vtol's role:
+    returns max V there (0 where the family has no such band)."""
+    if not fam.humps or fam.name == "ei-td" or len(f) < 2:
+        return 0.0
+    roles = C.multi_hump(fam.humps)[2]
+    humps = np.asarray([f[k] for k, role in enumerate(roles) if role == "hump"] + ([1.0] if fam.humps % 2 else []))
+    r = np.linspace(f[0], f[-1], 4001)
+    lam = 2 * np.pi * r[:, None] * (zeta + 1j * np.sqrt(1 - zeta**2))
+    V = np.abs(np.sum(A[None, :] * np.exp(lam * (s - s.max())[None, :]), axis=1)) / abs(A.sum())
+    width = 0.02 * (f[-1] - f[0])
+    away = np.min(np.abs(r[:, None] - humps[None, :]), axis=1) > width
+    # a local maximum of V away from the designed humps
+    inner = np.zeros_like(away)
+    inner[1:-1] = (V[1:-1] >= V[:-2]) & (V[1:-1] >= V[2:])
+    m = inner & away
+    return float(V[m].max()) if m.any() else 0.0
+
+
+def _diagnose(fam, res, i, reached, omega):
+    """Why element i stopped: a cause when the branch ends there (a filter about to fail or a fold), else None.
+
+    The element's result holds the last root on its continuation path (at ``reached``); its times are
+    normalised with the element's ``omega``.  A cause is named only when its margin is small: times or free
+    frequencies within 1e-3 of merging, an amplitude under 1e-3, the top feature within 1e-3 of r = 3, a feature
+    within 1e-3 of r = 1, another local maximum of V between the outer zeros within 0.1 % of vtol (NumPy check
+    on 4001 points), or a Jacobian condition number above 1e9 (a fold)."""
+    one = jax.tree_util.tree_map(lambda a: np.asarray(a)[i:i + 1], res)
+    one = dataclasses.replace(one, shaper=Shaper(one.shaper.amplitudes, one.shaper.times * float(omega)))
+    x = _decisions(fam, one)[0]
+    zr, vr = float(reached[0]), float(reached[1])
+    worst, cond = (np.asarray(a) for a in _filters(_spec(fam.name), jnp.asarray(x), zr, vr))
+    worst = worst[:5]
     k = int(np.argmax(worst))
     if worst[k] > -1e-3:
         return _CAUSES[k]
+    A = np.asarray(one.shaper.amplitudes)[0]
+    s_ = np.asarray(one.shaper.times)[0] / (2 * np.pi)
+    f = np.asarray(one.frequencies)[0]
+    if _spurious_hump(fam, A, s_, f, zr) > vr * (1 - 1e-3):
+        return _CAUSES[5]
     if cond > 1e9:
         return f"the branch folds back (Jacobian condition number {float(cond):.1e})"
     return None
 
 
-def _report(res, fam, on_fail, zetas=None, vtols=None, reached=None):
+def _floor_sig(x, digits=4):
+    """x rounded down to ``digits`` significant digits (a printed zeta the continuation really reached)."""
+    if x <= 0:
+        return 0.0
+    q = 10.0 ** (math.floor(math.log10(x)) - digits + 1)
+    return math.floor(x / q * (1 + 1e-12)) * q
+
+
+def _nearest_solved(fam, f):
+    """A point where the family's branch is solved and valid, near where element ``f``'s continuation ended.
+
+    Tries the reached zeta (rounded down to 4 digits) at the requested vtol, then a little lower (0.2 %, 1 %),
+    then (negative families, whose path also moves in vtol) the reached (zeta, vtol) itself.  Each candidate is
+    re-solved from the anchor (one solve); returns (zeta, vtol) of the first that converges, or None."""
+    zr, vr, v = f["reached_zeta"], f["reached_vtol"], f["vtol"]
+    cands = [(_floor_sig(zr), v), (_floor_sig(zr * 0.998), v), (_floor_sig(zr * 0.99), v)]
+    if abs(vr - v) > 1e-12:
+        cands.append((_floor_sig(zr), vr))
+    for zc, vc in cands:
+        if zc < 0 or not 0 < vc < 1:
+            continue
+        r = solve_batch(fam.name, 1.0, np.asarray([zc]), np.asarray([vc]), on_fail="ignore", _raw=True)
+        if bool(np.asarray(r.converged)[0]):
+            return zc, vc
+    return None
+
+
+def _report(res, fam, on_fail, zetas=None, vtols=None, reached=None, omegas=None):
     """Raise, warn or pass on elements that did not converge, saying whether the family has no solution there
-    (the continuation's branch ends before the request: :class:`NoSolutionError`, with where it ends) or the
-    solver failed (RuntimeError)."""
+    (the continuation's branch ends before the request: :class:`NoSolutionError`, with where it ends and the
+    nearest point, re-solved, where the family exists) or the solver failed (RuntimeError, "did not
+    converge").  Warnings are :class:`DesignWarning` with the same text and per-element ``failures``."""
     _v.check_choice("on_fail", on_fail, ("raise", "warn", "ignore"))
     if on_fail == "ignore" or _v.is_traced(res.residual):
         return res
@@ -673,33 +754,49 @@ def _report(res, fam, on_fail, zetas=None, vtols=None, reached=None):
         return res
     name = fam.name
     bad = np.flatnonzero(~conv)
-    worst = float(np.nanmax(np.where(conv, -np.inf, np.asarray(res.residual))))
-    head = f"jshape.design.solve({name!r}): {bad.size} of {conv.size} solve(s) did not converge"
-    ends = []
-    if reached is not None and zetas is not None:
-        z, v, rc = np.asarray(zetas), np.asarray(vtols), np.asarray(reached)
-        for i in bad:
-            stopped = abs(rc[i, 0] - z[i]) > 1e-9 or abs(rc[i, 1] - v[i]) > 1e-12
-            cause = _diagnose(fam, res, i, rc[i]) if stopped else None
-            if cause is not None:
-                ends.append((i, cause))
+    resid = np.asarray(res.residual)
+    z = np.broadcast_to(np.asarray(zetas, float), conv.shape) if zetas is not None else np.full(conv.shape, np.nan)
+    v = np.broadcast_to(np.asarray(vtols, float), conv.shape) if vtols is not None else np.full(conv.shape, np.nan)
+    rc = np.asarray(reached) if reached is not None else np.stack([z, v], axis=-1)
+    om = np.broadcast_to(np.asarray(omegas if omegas is not None else 1.0, float), conv.shape)
+    failures = []
+    for i in bad:
+        stopped = reached is not None and (abs(rc[i, 0] - z[i]) > 1e-9 or abs(rc[i, 1] - v[i]) > 1e-12)
+        cause = _diagnose(fam, res, i, rc[i], om[i]) if stopped else None
+        failures.append(dict(index=int(i), zeta=float(z[i]), vtol=float(v[i]), cause=cause,
+                             reached_zeta=float(rc[i, 0]), reached_vtol=float(rc[i, 1]),
+                             residual=float(resid[i])))
+    ends = [f for f in failures if f["cause"] is not None]
+    solver = [f for f in failures if f["cause"] is None]
+    where = f"jshape.design.solve({name!r})" + (f" ({bad.size} of {conv.size} elements)" if conv.size > 1 else "")
+    parts = []
     if ends:
-        i, cause = ends[0]
+        f = ends[0]
         start = "undamped closed form" if fam.seeding == "closed" else "stored undamped anchor"
-        msg = (f"{head}: no solution on the family's branch at zeta={float(z[i]):g}, vtol={float(v[i]):g} -- "
-               f"continued from its {start}, the branch ends near zeta={float(rc[i, 0]):.4g}, "
-               f"vtol={float(rc[i, 1]):.4g}, where {cause}; nearest point where {name!r} exists: "
-               f"zeta={float(rc[i, 0]):.4g}, vtol={float(rc[i, 1]):.4g}"
-               + (f" ({len(ends)} element(s) beyond the branch)" if len(ends) > 1 else "")
-               + (f"; {bad.size - len(ends)} other(s) failed in the solver" if bad.size > len(ends) else "")
-               + f" (worst residual {worst:.3g} at the requested points)")
-        if on_fail == "raise":
-            raise NoSolutionError(msg)
-    else:
-        msg = f"{head} (worst residual {worst:.3g}, tolerance {TOL:g}, or a structural constraint failed)"
-        if on_fail == "raise":
-            raise RuntimeError(msg)
-    warnings.warn(msg, RuntimeWarning, stacklevel=3)
+        near = _nearest_solved(fam, f)
+        if near is None:
+            tail = (f"the path was last solved at zeta={f['reached_zeta']:.4g}, vtol={f['reached_vtol']:.4g} "
+                    f"(not confirmed by a fresh solve)")
+        elif abs(near[1] - f["vtol"]) <= 1e-12:
+            tail = f"nearest zeta where {name!r} exists at vtol={f['vtol']:g}: {near[0]:g} (re-solved)"
+        else:
+            tail = f"nearest point where {name!r} exists: zeta={near[0]:g}, vtol={near[1]:g} (re-solved)"
+        parts.append(
+            (f"{len(ends)} element(s) have no solution on the family's branch; first: " if conv.size > 1 else "")
+            + f"no solution at zeta={f['zeta']:g}, vtol={f['vtol']:g}: continued from its {start}, the branch "
+            f"ends near zeta={f['reached_zeta']:.4g}, vtol={f['reached_vtol']:.4g}, where {f['cause']}; {tail}")
+    if solver:
+        worst = max(f["residual"] for f in solver)
+        parts.append(f"{len(solver)} element(s) did not converge in the solver (worst residual {worst:.3g}, "
+                     f"tolerance {TOL:g}, or a structural constraint failed)")
+    msg = f"{where}: " + "; ".join(parts)
+    if on_fail == "raise":
+        if ends:
+            raise NoSolutionError(msg, failures)
+        err = RuntimeError(msg)
+        err.failures = failures
+        raise err
+    warnings.warn(DesignWarning(msg, failures), stacklevel=3)
     return res
 
 
@@ -763,7 +860,7 @@ def solve_batch(name, omega, zetas, vtols=0.05, *, steps=None, on_fail="raise", 
         res, reached = _run_from_anchor(fam, om, z, v, _steps(fam, z, v, steps), xa, ita, nva, nd)
     if max_duration is not None:
         res = dataclasses.replace(res, converged=res.converged & (res.shaper.duration <= max_duration))
-    res = _report(res, fam, on_fail, z, v, reached)
+    res = _report(res, fam, on_fail, z, v, reached, om)
     return res if _raw or not concrete else _as_jax(res)
 
 
