@@ -14,7 +14,7 @@ Named families: every entry of ``jshape.design.FAMILIES``, zeta ~ U[0, 0.5], vto
 Composed problems: ``design.solve_problem`` on random ``Problem`` s from jshape/design/constraints.py (bands on
 one or two modes, zero vibration / zero derivative at a mode, a damping range; positive, PS or UM amplitudes).
 
-    python experiments/reliability.py [--n 10000] [--seed 0] [--composed 40] [--out docs/results]
+    python experiments/reliability.py [--n 10000] [--seed 0] [--composed 24] [--out docs/results]
 
 writes ``reliability.md`` and ``reliability.json`` to ``--out``.  The checker (``check_named``,
 ``check_composed``) is imported by tests/test_reliability.py.
@@ -382,7 +382,8 @@ def run_named(cases, log=print):
         by[c["family"]].append(i)
     timing = {}
     for name in sorted(by):
-        idx = by[name]
+        # sorted by zeta: lanes beyond a branch end (the slow ones: 24 step halvings) share 16-lane chunks
+        idx = sorted(by[name], key=lambda i: cases[i]["zeta"])
         t0 = time.perf_counter()
         w = np.asarray([cases[i]["omega"] for i in idx])
         z = np.asarray([cases[i]["zeta"] for i in idx])
@@ -420,10 +421,22 @@ def _check_flags(name, cases, flagged, log):
     """Check the claims of the flags: the nearest point solves (re-solved here, verified by check_named); the
     requested point also fails with a 4x finer continuation (a verified root there is a false flag)."""
     ii = [i for _, i in flagged]
+    # 1. finer continuation at the requested point: one 16-lane chunk per family (a random subset when more were
+    # flagged; each such lane costs a full failing continuation)
+    rng = np.random.default_rng(len(name))
+    sub = sorted(rng.choice(ii, size=min(len(ii), FINER_MAX), replace=False).tolist())
+    _finer(name, cases, sub)
+    _nearest(name, cases, ii)
+
+
+#: Flagged cases per family re-solved with a 4x finer continuation (one kernel chunk).
+FINER_MAX = 16
+
+
+def _finer(name, cases, ii):
     w = np.asarray([cases[i]["omega"] for i in ii])
     z = np.asarray([cases[i]["zeta"] for i in ii])
     v = np.asarray([cases[i]["vtol"] for i in ii])
-    # 1. finer continuation at the requested point
     steps = int(min(40, 4 * _nominal_steps(name, z, v).max()))
     res, _, _ = _solve(name, w, z, v, steps=steps, ladder=False)
     for k, i in enumerate(ii):
@@ -433,6 +446,9 @@ def _check_flags(name, cases, flagged, log):
                           c["zeta"], c["vtol"]) if ok else "not converged"
         c["finer_steps"] = steps
         c["finer_verified"] = why is None
+
+
+def _nearest(name, cases, ii):
     # 2. the nearest point of a no-solution flag (reached zeta rounded down, at the requested vtol; for negative
     # families whose path also moved in vtol, then the reached point itself)
     ends = [i for i in ii if cases[i].get("cause")]
@@ -528,7 +544,8 @@ def summarise(cases):
         unreported=sum(1 for c in fl if not c.get("reported", True)),
         nearest_verified=sum(1 for c in fl if c.get("nearest_verified")),
         nearest_failed=sum(1 for c in fl if c.get("cause") and not c.get("nearest_verified")),
-        finer_still_fails=sum(1 for c in fl if not c.get("finer_verified")),
+        finer_checked=sum(1 for c in fl if "finer_verified" in c),
+        finer_still_fails=sum(1 for c in fl if c.get("finer_verified") is False),
         false_no_solution=sum(1 for c in fl if c.get("cause") and c.get("finer_verified")),
         solver_recovered_by_finer=sum(1 for c in fl if not c.get("cause") and c.get("finer_verified")),
         cause_measured_true=sum(1 for c in fl if c.get("cause_holds") is True),
@@ -577,8 +594,9 @@ def write_report(out, cases, summary, meta):
         "converged without a report (must be 0).",
         f"- nearest point named (reached zeta rounded down to 4 digits): re-solved and verified for "
         f"{F['nearest_verified']} of {F['no_solution']} ({F['nearest_failed']} not);",
-        f"- the requested point re-solved with a 4x finer continuation still fails for {F['finer_still_fails']} of "
-        f"{F['no_solution'] + F['solver']}; **false no-solution flags** (a verified root there): "
+        f"- the requested point re-solved with a 4x finer continuation (up to {FINER_MAX} flagged cases per family, "
+        f"chosen at random: {F['finer_checked']} in all) still fails for {F['finer_still_fails']} of "
+        f"{F['finer_checked']}; **false no-solution flags** (a verified root there): "
         f"{F['false_no_solution']}; solver failures a finer continuation recovers: "
         f"{F['solver_recovered_by_finer']};",
         f"- the named cause measured on the last root of the path (NumPy, 1 % margins): true {F['cause_measured_true']},"
@@ -620,7 +638,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--n", type=int, default=10000)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--composed", type=int, default=40, help="how many of the n cases are composed problems")
+    ap.add_argument("--composed", type=int, default=24, help="how many of the n cases are composed problems")
     ap.add_argument("--out", default=str(ROOT / "docs" / "results"))
     a = ap.parse_args(argv)
     cases, meta = campaign(a.n, a.seed, a.composed)

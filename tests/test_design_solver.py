@@ -257,13 +257,16 @@ def test_bad_input_raises_before_solving():
 def test_non_convergence_is_reported_with_residual():
     """3H-EI beyond its branch (zeta = 0.3 at 5 %: the top zero escapes to high frequency, docs)."""
     z = np.array([0.0, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-    with pytest.raises(RuntimeError, match="residual"):
+    with pytest.raises(RuntimeError, match="no solution"):  # NoSolutionError is also a RuntimeError
         solve_batch("ei3h", OMEGA, z, 0.05)
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
         res = solve_batch("ei3h", OMEGA, z, 0.05, on_fail="warn")
-    assert any("did not converge" in str(x.message) for x in w)
+    assert any("no solution" in str(x.message) and "escapes" in str(x.message) for x in w)
     conv = np.asarray(res.converged)
+    (rec,) = [x for x in w if hasattr(x.message, "failures")]  # DesignWarning: one entry per failed element
+    assert [f["index"] for f in rec.message.failures] == list(np.flatnonzero(~conv)) == [1]
+    assert "(1 of 8 elements)" in str(rec.message) and "zeta=0.3," in str(rec.message)
     assert conv[0] and not conv[1] and float(res.residual[1]) > 1e-10
 
 
