@@ -592,7 +592,7 @@ def write_report(out, cases, summary, meta):
         f"Flagged named cases: {F['no_solution']} *no solution on the family's branch* (NoSolutionError / "
         f"DesignWarning with a cause), {F['solver']} *did not converge in the solver*; {F['unreported']} not "
         "converged without a report (must be 0).",
-        f"- nearest point named (reached zeta rounded down to 4 digits): re-solved and verified for "
+        f"- nearest point named (reached zeta rounded down to 4 digits, at the requested vtol; for negative families whose path also moves in vtol, else the reached point): re-solved and verified for "
         f"{F['nearest_verified']} of {F['no_solution']} ({F['nearest_failed']} not);",
         f"- the requested point re-solved with a 4x finer continuation (up to {FINER_MAX} flagged cases per family, "
         f"chosen at random: {F['finer_checked']} in all) still fails for {F['finer_still_fails']} of "

@@ -87,7 +87,7 @@ def test_no_solution_error_is_one_line_and_its_nearest_zeta_solves():
     msg = str(e.value)
     assert isinstance(e.value, design.NoSolutionError) and "\n" not in msg
     assert "no solution" in msg and "did not converge" not in msg
-    m = re.search(r"nearest zeta where 'ei3h' exists at vtol=0\.05: ([0-9.]+)", msg)
+    m = re.search(r"nearest zeta found where 'ei3h' exists at vtol=0\.05: ([0-9.]+)", msg)
     assert m, msg
     zn = float(m.group(1))
     assert 0.2 < zn < 0.4

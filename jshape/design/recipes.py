@@ -603,6 +603,35 @@ def _ladder(fam, om, z, v, xa, ita, nva):
             return a
 
         res = jax.tree_util.tree_map(put, res, sub)
+    # lanes beyond the ladder's failed node: the lowest of them is continued on its own from the anchor (one
+    # lane); if that path also stops, every such lane carries its last root and end point (where the branch
+    # ends, diagnosed like any per-element path); if it converges, the ladder's stop was not the branch's end and
+    # every such lane gets its own continuation
+    beyond = ~np.asarray(res.converged) & (zn >= z_end)
+    if beyond.any():
+        ib = np.flatnonzero(beyond)
+        om_, z_, v_ = np.asarray(om, float), np.asarray(z, float), np.asarray(v, float)
+        j = ib[np.argmin(zn[ib])]
+        one, one_reached = _run_from_anchor(fam, om_[[j]], z_[[j]], v_[[j]], _steps(fam, z_[[j]], v_[[j]], None),
+                                            xa, ita, nva)
+        if bool(np.asarray(one.converged)[0]):
+            sub, sub_reached = _run_from_anchor(fam, om_[ib], z_[ib], v_[ib], _steps(fam, z_[ib], v_[ib], None),
+                                                xa, ita, nva)
+            reached[ib] = np.asarray(sub_reached)
+
+            def put2(a, b):
+                a = np.array(a)
+                a[ib] = np.asarray(b)
+                return a
+
+            res = jax.tree_util.tree_map(put2, res, sub)
+        else:
+            A, T, F = (np.array(a) for a in (res.shaper.amplitudes, res.shaper.times, res.frequencies))
+            A[ib] = np.asarray(one.shaper.amplitudes)[0]
+            T[ib] = np.asarray(one.shaper.times)[0][None, :] * (om_[j] / om_[ib])[:, None]
+            F[ib] = np.asarray(one.frequencies)[0]
+            res = dataclasses.replace(res, shaper=Shaper(A, T), frequencies=F)
+            reached[ib] = np.asarray(one_reached)[0]
     return res, reached
 
 
@@ -778,9 +807,9 @@ def _report(res, fam, on_fail, zetas=None, vtols=None, reached=None, omegas=None
             tail = (f"the path was last solved at zeta={f['reached_zeta']:.4g}, vtol={f['reached_vtol']:.4g} "
                     f"(not confirmed by a fresh solve)")
         elif abs(near[1] - f["vtol"]) <= 1e-12:
-            tail = f"nearest zeta where {name!r} exists at vtol={f['vtol']:g}: {near[0]:g} (re-solved)"
+            tail = f"nearest zeta found where {name!r} exists at vtol={f['vtol']:g}: {near[0]:g} (re-solved)"
         else:
-            tail = f"nearest point where {name!r} exists: zeta={near[0]:g}, vtol={near[1]:g} (re-solved)"
+            tail = f"nearest point found where {name!r} exists: zeta={near[0]:g}, vtol={near[1]:g} (re-solved)"
         parts.append(
             (f"{len(ends)} element(s) have no solution on the family's branch; first: " if conv.size > 1 else "")
             + f"no solution at zeta={f['zeta']:g}, vtol={f['vtol']:g}: continued from its {start}, the branch "
