@@ -476,6 +476,56 @@ def _nearest(name, cases, ii):
             c["nearest_verified"] = ok
 
 
+def _fold_slope(name, omega, zc, v):
+    """|dx/dzeta| by a finite difference of two returned roots (zc and zc (1 - 1e-4); times in T0, amplitudes,
+    free frequencies), NumPy: large (>> 10) next to a fold, 2-9 on regular roots."""
+    z2 = zc * (1 - 1e-4)
+    res, _, _ = _solve(name, [omega, omega], [zc, z2], [v, v])
+    if not np.asarray(res.converged).all():
+        return float("nan")
+    T0 = 2 * math.pi / omega
+    x = [np.concatenate([res.shaper.amplitudes[k], res.shaper.times[k] / T0, res.frequencies[k]]) for k in (0, 1)]
+    return float(np.linalg.norm(x[0] - x[1]) / (zc - z2))
+
+
+def recheck(path, log=print):
+    """Re-run the named cases a campaign JSON flagged as solver failures with the current library: the new
+    classification, the nearest point re-solved and verified, and (a fold) the finite-difference slope there."""
+    d = json.loads(Path(path).read_text())
+    old = [c for c in d["cases"] if c["kind"] == "named" and c["status"] == "flagged" and not c.get("cause")]
+    by = defaultdict(list)
+    for c in old:
+        by[c["family"]].append(c)
+    out = []
+    for name, cs in sorted(by.items()):
+        cs = sorted(cs, key=lambda c: c["zeta"])
+        res, fails, _ = _solve(name, [c["omega"] for c in cs], [c["zeta"] for c in cs], [c["vtol"] for c in cs])
+        for k, c in enumerate(cs):
+            r = dict(family=name, zeta=c["zeta"], vtol=c["vtol"], omega=c["omega"])
+            if bool(res.converged[k]):
+                why = check_named(name, res.shaper.amplitudes[k], res.shaper.times[k], res.frequencies[k],
+                                  c["omega"], c["zeta"], c["vtol"])
+                r["status"] = "verified" if why is None else "silent"
+            else:
+                fl = fails.get(k, {})
+                r.update(status="flagged", cause=fl.get("cause"), reached=(fl.get("reached_zeta"),
+                                                                           fl.get("reached_vtol")))
+            out.append(r)
+        ends = [r for r in out if r["family"] == name and r.get("cause")]
+        if ends:
+            cand = [_floor_sig(r["reached"][0]) for r in ends]
+            rs, _, _ = _solve(name, [r["omega"] for r in ends], cand, [r["vtol"] for r in ends])
+            for k, r in enumerate(ends):
+                r["nearest"] = cand[k]
+                r["nearest_verified"] = bool(rs.converged[k]) and check_named(
+                    name, rs.shaper.amplitudes[k], rs.shaper.times[k], rs.frequencies[k], r["omega"], cand[k],
+                    r["vtol"]) is None
+            for r in ends[:: max(1, len(ends) // 8)]:  # the fold's finite-difference slope on a sample
+                r["fd_slope"] = _fold_slope(name, r["omega"], r["nearest"], r["vtol"])
+        log(f"recheck {name}: {Counter(r['status'] for r in out if r['family'] == name)}", flush=True)
+    return out
+
+
 def run_composed(cases, log=print):
     import jax
     from jshape.design import solve_problem
@@ -640,7 +690,17 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--composed", type=int, default=24, help="how many of the n cases are composed problems")
     ap.add_argument("--out", default=str(ROOT / "docs" / "results"))
+    ap.add_argument("--recheck", default=None, help="re-run a campaign JSON's solver-flagged cases (writes "
+                    "reliability_recheck.json next to it)")
     a = ap.parse_args(argv)
+    if a.recheck:
+        t0 = time.perf_counter()
+        out = recheck(a.recheck)
+        p = Path(a.recheck).with_name("reliability_recheck.json")
+        p.write_text(json.dumps(dict(seconds=time.perf_counter() - t0, cases=out), indent=0, default=float))
+        print(json.dumps({f"{k[0]}: {k[1]}": n for k, n in Counter((r["status"], (r.get("cause") or "")[:24]) for r in out).most_common()},
+                         default=str))
+        return out
     cases, meta = campaign(a.n, a.seed, a.composed)
     summary = summarise(cases)
     meta.update(command="python experiments/reliability.py " + " ".join(argv if argv is not None else sys.argv[1:]),

@@ -677,18 +677,29 @@ class DesignWarning(RuntimeWarning):
 
 
 @jax.jit
-def _filters(spec, x, zeta, vtol):
-    """Each structure filter's largest value at a root (how close the branch is to leaving the family) and the
-    condition number of the residual Jacobian (a fold: the branch turns back)."""
+def _filters(spec, x, zeta, vtol, dz=1.0, dv=0.0):
+    """Each structure filter's largest value at a root (how close the branch is to leaving the family), the
+    condition number of the residual Jacobian and the norm of the root's tangent along the continuation
+    direction (dz, dv) in (zeta, vtol), normalised to unit length: dx/ds = -J^{-1} dF/ds (implicit function
+    theorem).  Near a fold (the branch turns back) the tangent grows like 1 / sqrt(distance to the fold)."""
     p = P.PaddedProblem(spec)
     ctx = make_context(zeta, vtol)
     g = p.inequality(x, ctx)
+    nrm = jnp.sqrt(dz**2 + dv**2)
+    Fs = jax.jacfwd(lambda u: p.residual(x, make_context(zeta + u * dz / nrm, vtol + u * dv / nrm)))(0.0)
     N, _, F, _ = P.spec_sizes(spec)
     parts = [g[: N - 1], g[N - 1: 2 * N - 1], g[2 * N - 1: 2 * N - 1 + F], g[2 * N - 1 + F: 2 * N + F],
              g[2 * N + F: 2 * N + F + 1], g[2 * N + F + 1:]]
     J = jax.jacfwd(lambda y: p.residual(y, ctx))(x)
     sv = jnp.linalg.svd(J, compute_uv=False)
-    return jnp.stack([jnp.max(q) for q in parts]), sv[0] / sv[-1]
+    tangent = jnp.linalg.norm(jnp.linalg.solve(J, Fs))
+    return jnp.stack([jnp.max(q) for q in parts]), sv[0] / sv[-1], tangent
+
+
+#: Tangent norm |dx/ds| (normalised units per unit of zeta / vtol) above which a stop is read as a fold: measured
+#: 2-9 on regular EI-type roots and 30-210 at ends where a feature escapes, 3e3-2e4 at the ends the earlier
+#: diagnosis left unexplained (2H-EI, 3H-EI at high vtol; docs/results/reliability.md).
+_FOLD_TANGENT = 1e3
 
 
 _CAUSES = ("two impulse times merge", "an amplitude reaches zero", "two of its zero/hump frequencies merge",
@@ -716,19 +727,27 @@ def _spurious_hump(fam, A, s, f, zeta):
     return float(V[m].max()) if m.any() else 0.0
 
 
-def _diagnose(fam, res, i, reached, omega):
+def _diagnose(fam, res, i, reached, omega, target=None):
     """Why element i stopped: a cause when the branch ends there (a filter about to fail or a fold), else None.
 
     The element's result holds the last root on its continuation path (at ``reached``); its times are
     normalised with the element's ``omega``.  A cause is named only when its margin is small: times or free
     frequencies within 1e-3 of merging, an amplitude under 1e-3, the top feature within 1e-3 of r = 3, a feature
     within 1e-3 of r = 1, another local maximum of V between the outer zeros within 0.1 % of vtol (NumPy check
-    on 4001 points), or a Jacobian condition number above 1e9 (a fold)."""
+    on 4001 points), or a Jacobian condition number above 1e9 or a tangent |dx/ds| above 1e3 (a fold: the branch
+    turns back)."""
     one = jax.tree_util.tree_map(lambda a: np.asarray(a)[i:i + 1], res)
     one = dataclasses.replace(one, shaper=Shaper(one.shaper.amplitudes, one.shaper.times * float(omega)))
     x = _decisions(fam, one)[0]
     zr, vr = float(reached[0]), float(reached[1])
-    worst, cond = (np.asarray(a) for a in _filters(_spec(fam.name), jnp.asarray(x), zr, vr))
+    if target is None:
+        dz, dv = 1.0, 0.0
+    else:
+        dz = float(target[0])
+        dv = float(target[1]) - (float(target[1]) if fam.seeding == "closed" else _VTOL_ANCHOR)
+        if dz == 0 and dv == 0:
+            dz = 1.0
+    worst, cond, tang = (np.asarray(a) for a in _filters(_spec(fam.name), jnp.asarray(x), zr, vr, dz, dv))
     worst = worst[:5]
     k = int(np.argmax(worst))
     if worst[k] > -1e-3:
@@ -738,8 +757,9 @@ def _diagnose(fam, res, i, reached, omega):
     f = np.asarray(one.frequencies)[0]
     if _spurious_hump(fam, A, s_, f, zr) > vr * (1 - 1e-3):
         return _CAUSES[5]
-    if cond > 1e9:
-        return f"the branch folds back (Jacobian condition number {float(cond):.1e})"
+    if cond > 1e9 or tang > _FOLD_TANGENT:
+        return (f"the branch folds back (the root's tangent along the path is {float(tang):.2g} per unit, "
+                f"Jacobian condition number {float(cond):.1e})")
     return None
 
 
@@ -791,7 +811,7 @@ def _report(res, fam, on_fail, zetas=None, vtols=None, reached=None, omegas=None
     failures = []
     for i in bad:
         stopped = reached is not None and (abs(rc[i, 0] - z[i]) > 1e-9 or abs(rc[i, 1] - v[i]) > 1e-12)
-        cause = _diagnose(fam, res, i, rc[i], om[i]) if stopped else None
+        cause = _diagnose(fam, res, i, rc[i], om[i], (z[i], v[i])) if stopped else None
         failures.append(dict(index=int(i), zeta=float(z[i]), vtol=float(v[i]), cause=cause,
                              reached_zeta=float(rc[i, 0]), reached_vtol=float(rc[i, 1]),
                              residual=float(resid[i])))
