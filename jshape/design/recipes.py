@@ -77,7 +77,10 @@ free frequencies, 0 < r < 3, V <= vtol between the outer zeros) rejects a
 branch change.  Measured limits: ZV..ZVDDD converge for zeta <= 0.9 (0.95
 fails: the times grow like 1/sqrt(1 - zeta^2)); 3H-EI at 5 % exists up to
 zeta ~ 0.27 (its highest zero escapes to high frequency), at 15 % up to ~0.15;
-2H-EI at 30 % fails at zeta = 0.2.  Outside, the solve reports non-convergence.
+2H-EI at 30 % fails at zeta = 0.2; 2H-EI and 3H-EI fold back at high vtol (2H-EI: zeta ~ 0.32 at 8 %, 0.21
+at 19 %).  Outside, the solve raises :class:`NoSolutionError` (a ValueError) naming the cause and the nearest
+zeta where the family exists (re-solved before it is printed); "did not converge" (RuntimeError) is kept for
+solver failures (docs/decisions.md D40; measured over 10,000 cases in docs/results/reliability.md).
 """
 from __future__ import annotations
 
