@@ -398,10 +398,13 @@ def _solved(family, freq, zeta, vtol):
 
     from . import design as D
 
-    res = D.solve(family, 2 * math.pi * freq, zeta, vtol, on_fail="ignore")
-    if not bool(np.asarray(res.converged)):
-        raise UserError(f"{family} does not converge at zeta={zeta!r}, vtol={vtol!r} (residual "
-                        f"{float(np.asarray(res.residual)):.3g}); see jshape.design.recipes for where each family exists")
+    try:
+        res = D.solve(family, 2 * math.pi * freq, zeta, vtol, on_fail="raise")
+    except D.NoSolutionError as e:  # outside the family's domain: the one-line reason and the nearest zeta
+        raise UserError(str(e)) from None
+    except RuntimeError as e:  # a real solver failure
+        raise UserError(f"{family} did not converge at zeta={zeta!r}, vtol={vtol!r} ({str(e).split(': ', 1)[-1]})"
+                        ) from None
     return np.asarray(res.shaper.amplitudes), np.asarray(res.shaper.times)
 
 

@@ -97,3 +97,13 @@ def test_no_solution_error_is_one_line_and_its_nearest_zeta_solves():
     assert rel.check_named("ei3h", res.amplitudes, res.times, res.frequencies, OMEGA, zn, 0.05) is None
     # the cause the message names, measured independently on the last root of the path
     assert "escapes to high frequency" in fail["cause"] and float(np.max(res.frequencies)) > 2.97
+
+
+def test_cli_says_no_solution_in_one_line(capsys):
+    from jshape import cli
+
+    rc = cli.main(["design", "ei3h", "--freq", "1", "--zeta", "0.4", "--vtol", "0.05"])
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert rc == 2 and out == "" and len(lines) == 1 and "Traceback" not in err
+    assert "no solution" in lines[0] and "nearest zeta found" in lines[0] and "did not converge" not in lines[0]
