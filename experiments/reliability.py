@@ -353,7 +353,23 @@ def _nominal_steps(name, z, v):
     return np.maximum(1, k).astype(int)
 
 
-def _cause_holds(name, cause, A, t, f, omega, zeta):
+def _spurious(name, A, t, f, omega, zeta):
+    """Largest local maximum of V between the outer zeros away (2 % of the band) from the designed humps."""
+    _, _, h, _ = family_info(name)
+    if not isinstance(h, int) or h == 0:
+        return 0.0
+    feats = ["zero" if i % 2 == 0 else "hump" for i in range(2 * h + 1)]
+    mid = feats.pop(h)
+    humps = [r for role, r in zip(feats, f) if role == "hump"] + ([1.0] if mid == "hump" else [])
+    r = np.linspace(f[0], f[-1], 20001)
+    V = vib(A, t, omega, zeta, r)
+    peak = np.zeros(r.size, bool)
+    peak[1:-1] = (V[1:-1] >= V[:-2]) & (V[1:-1] >= V[2:])
+    away = np.min(np.abs(r[:, None] - np.asarray(humps)[None, :]), axis=1) > 0.02 * (f[-1] - f[0])
+    return float(V[peak & away].max()) if (peak & away).any() else 0.0
+
+
+def _cause_holds(name, cause, A, t, f, omega, zeta, vtol=None):
     """Measure the named cause on the last root of the continuation path (NumPy; generous 1 % margins)."""
     A, t, f = (np.asarray(a, float) for a in (A, t, f))
     T0 = 2 * math.pi / omega
@@ -369,7 +385,7 @@ def _cause_holds(name, cause, A, t, f, omega, zeta):
     if cause.startswith("a zero or hump reaches the model"):
         return bool(np.min(np.abs(f - 1.0)) < 1e-2)
     if cause.startswith("a hump between"):
-        return None  # measured by the library's own NumPy grid; re-measured in check_flag via the band
+        return None if vtol is None else bool(_spurious(name, A, t, f, omega, zeta) > 0.99 * vtol)
     if cause.startswith("the branch folds"):
         return None  # a Jacobian property; the finer continuation below is the evidence
     return False
@@ -407,7 +423,8 @@ def run_named(cases, log=print):
                 if fl is not None:
                     c["reached"] = (fl["reached_zeta"], fl["reached_vtol"])
                     if fl["cause"] is not None:
-                        c["cause_holds"] = _cause_holds(name, fl["cause"], A, t, f, c["omega"], fl["reached_zeta"])
+                        c["cause_holds"] = _cause_holds(name, fl["cause"], A, t, f, c["omega"], fl["reached_zeta"],
+                                                        fl["reached_vtol"])
                 flagged.append((k, i))
         if flagged:
             _check_flags(name, cases, flagged, log)
@@ -465,6 +482,12 @@ def _nearest(name, cases, ii):
         c["nearest_verified"] = ok
         if not ok and abs(c["reached"][1] - c["vtol"]) > 1e-12:
             retry.append(i)
+    # a fold, measured here: the finite-difference slope of two returned roots at the nearest zeta (8 per family)
+    folds = [i for i in ends if cases[i]["cause"].startswith("the branch folds") and cases[i]["nearest_verified"]]
+    for i in folds[:: max(1, len(folds) // 8)]:
+        c = cases[i]
+        c["fold_slope"] = _fold_slope(name, c["omega"], *c["nearest"])
+        c["cause_holds"] = bool(c["fold_slope"] > 50)
     if retry:
         cand = [(_floor_sig(cases[i]["reached"][0]), cases[i]["reached"][1]) for i in retry]
         res, _, _ = _solve(name, [cases[i]["omega"] for i in retry], [a for a, _ in cand], [b for _, b in cand])
@@ -642,7 +665,8 @@ def write_report(out, cases, summary, meta):
         f"Flagged named cases: {F['no_solution']} *no solution on the family's branch* (NoSolutionError / "
         f"DesignWarning with a cause), {F['solver']} *did not converge in the solver*; {F['unreported']} not "
         "converged without a report (must be 0).",
-        f"- nearest point named (reached zeta rounded down to 4 digits, at the requested vtol; for negative families whose path also moves in vtol, else the reached point): re-solved and verified for "
+        f"- nearest point named (reached zeta rounded down to 4 digits, at the requested vtol; for negative "
+        f"families whose path also moves in vtol, else the reached point): re-solved and verified for "
         f"{F['nearest_verified']} of {F['no_solution']} ({F['nearest_failed']} not);",
         f"- the requested point re-solved with a 4x finer continuation (up to {FINER_MAX} flagged cases per family, "
         f"chosen at random: {F['finer_checked']} in all) still fails for {F['finer_still_fails']} of "
@@ -650,8 +674,9 @@ def write_report(out, cases, summary, meta):
         f"{F['false_no_solution']}; solver failures a finer continuation recovers: "
         f"{F['solver_recovered_by_finer']};",
         f"- the named cause measured on the last root of the path (NumPy, 1 % margins): true {F['cause_measured_true']},"
-        f" false {F['cause_measured_false']}, not measurable here {F['cause_not_measurable']} (a fold or a "
-        "spurious hump: the library's own NumPy grid measures those).", "",
+        f" false {F['cause_measured_false']}, not measured {F['cause_not_measurable']} (folds: the finite-difference "
+        "slope |dx/dzeta| of two returned roots at the nearest zeta and 1e-4 below it, > 50 for a fold, 2-9 on "
+        "regular roots, is measured on up to 8 folds per family).", "",
         "| family | reason | cases |", "|---|---|---:|",
     ]
     md += [f"| {r['family']} | {r['cause']} | {r['n']} |" for r in F["causes"]]
@@ -698,8 +723,8 @@ def main(argv=None):
         out = recheck(a.recheck)
         p = Path(a.recheck).with_name("reliability_recheck.json")
         p.write_text(json.dumps(dict(seconds=time.perf_counter() - t0, cases=out), indent=0, default=float))
-        print(json.dumps({f"{k[0]}: {k[1]}": n for k, n in Counter((r["status"], (r.get("cause") or "")[:24]) for r in out).most_common()},
-                         default=str))
+        counts = Counter((r["status"], (r.get("cause") or "")[:24]) for r in out)
+        print(json.dumps({f"{k[0]}: {k[1]}": n for k, n in counts.most_common()}))
         return out
     cases, meta = campaign(a.n, a.seed, a.composed)
     summary = summarise(cases)
