@@ -2,9 +2,11 @@
 
 Importing :mod:`jshape` switches JAX to 64-bit floats (``jax_enable_x64``),
 because band edges, zero-vibration residuals and curve-fit comparisons are all
-quoted to 1e-9 or better, which float32 cannot represent.  To opt out, set the
-environment variable ``JSHAPE_NO_X64=1`` *before* importing jshape; results are
-then computed in float32 and the documented tolerances no longer hold.
+quoted to 1e-9 or better, which float32 cannot represent.  ``JSHAPE_NO_X64=1``
+(set before importing) tells jshape to leave JAX's global flag alone: jshape
+then imports only if x64 is already on (``JAX_ENABLE_X64=1`` or
+``jax.config.update("jax_enable_x64", True)``) and refuses with an ImportError
+otherwise -- there is no float32 mode (docs/conventions.md, Precision; D53).
 
 Conventions (used everywhere): frequencies ``omega`` in rad/s, damping ratio
 ``zeta`` in [0, 1), tolerable residual vibration ``vtol`` as a fraction (0.05 is
@@ -16,6 +18,12 @@ import jax as _jax
 
 if _os.environ.get("JSHAPE_NO_X64", "") not in ("1", "true", "True"):
     _jax.config.update("jax_enable_x64", True)
+elif not _jax.config.jax_enable_x64:
+    raise ImportError(
+        "jshape needs 64-bit floats: JSHAPE_NO_X64=1 is set (leave jax_enable_x64 alone) and JAX's x64 mode is "
+        "off. jshape has no float32 mode (its band edges, zero-vibration residuals, solver tolerances and shipped "
+        "kernels are float64); unset JSHAPE_NO_X64, or enable x64 yourself (JAX_ENABLE_X64=1, or "
+        "jax.config.update('jax_enable_x64', True) before importing jshape)")
 
 from . import _cache  # noqa: E402
 
@@ -31,7 +39,8 @@ from .vibration import (  # noqa: E402
     sensitivity_surface,
     transform,
 )
-from .insensitivity import band_edges, bands, efficiency, insensitivities, insensitivity  # noqa: E402
+from .insensitivity import (  # noqa: E402
+    BandError, BandInfo, BandWarning, band_edges, band_info, bands, efficiency, insensitivities, insensitivity)
 from . import shapers  # noqa: E402
 
 __all__ = [
@@ -46,6 +55,10 @@ __all__ = [
     "insensitivity",
     "insensitivities",
     "band_edges",
+    "band_info",
+    "BandInfo",
+    "BandWarning",
+    "BandError",
     "bands",
     "efficiency",
     "shapers",
@@ -60,7 +73,7 @@ __version__ = "0.1.0"
 #: Submodules loaded on first attribute access (``import jshape; jshape.design.solve(...)``), as JAX does,
 #: so that ``import jshape`` stays as fast as ``import jax``.
 _LAZY_SUBMODULES = ("commands", "design", "plants", "estimate", "plot", "tables", "cli", "io", "spectrum", "modes",
-                    "klipper", "calibrate", "calplot", "firmware", "export", "synth")
+                    "klipper", "calibrate", "calplot", "firmware", "export", "synth", "serialize")
 
 
 def __getattr__(name):

@@ -20,6 +20,8 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from .types import Shaper
+
 #: Insensitivity kinds (module doc of :mod:`jshape.insensitivity`).
 KINDS = ("contiguous", "symmetric", "total")
 _BISECTIONS = 60
@@ -51,7 +53,18 @@ def phi1(z):
 
 
 def vibration_at_pole(x, lam):
-    """Eq. 2.6 at the pole ``lam``: exp(-Re(lam) tau) |P(lam)| / |distance| for any move ``x``."""
+    """Eq. 2.6 at the pole ``lam``: exp(-Re(lam) tau) |P(lam)| / |distance| for any move ``x``.
+
+    For an impulse shaper the decay factor goes inside the sum,
+    |sum_j A_j exp(lam (t_j - tau))|, whose terms have modulus <= |A_j|: no
+    overflow to inf * 0 = NaN when Re(lam) tau is large (a mode far above the
+    model's, D52).
+    """
+    if isinstance(x, Shaper):
+        tau = jnp.max(x.times, axis=-1, keepdims=True)
+        lam = jnp.asarray(lam)
+        p = jnp.sum(x.amplitudes * jnp.exp(lam[..., None] * (x.times - tau)), axis=-1)
+        return jnp.abs(p) / jnp.abs(x.distance)
     p = x.transform(lam)
     return jnp.abs(p) * jnp.exp(-jnp.real(lam) * x.duration) / jnp.abs(x.distance)
 

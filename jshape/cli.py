@@ -29,6 +29,7 @@ import difflib
 import json
 import math
 import sys
+import warnings
 
 PROG = "jshape"
 
@@ -678,7 +679,21 @@ def main(argv=None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
-        return int(args.func(args) or 0)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", RuntimeWarning)
+            try:
+                return int(args.func(args) or 0)
+            finally:
+                # jshape's warnings (BandWarning: V(1) > vtol, a band cut by the window; solver notes) as one
+                # note line each, not Python's two-line warning format
+                seen = set()
+                for w in caught:
+                    text = " ".join(str(w.message).split())
+                    if issubclass(w.category, RuntimeWarning) and text not in seen:
+                        seen.add(text)
+                        _note(text)
+                    elif not issubclass(w.category, RuntimeWarning):
+                        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     except SystemExit as e:  # --help / --version
         return e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
     except (UserError, ValueError) as e:

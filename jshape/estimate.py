@@ -241,6 +241,8 @@ _fit_decay_jit = jax.jit(_fit_decay, static_argnames=("iters", "offset"))
 
 
 def _check_record(t, y):
+    _v.check_finite("t", t)
+    _v.check_finite("y", y)
     t = np.asarray(t, dtype=float)
     y = np.asarray(y, dtype=float)
     if t.ndim != 1 or y.shape != t.shape:
@@ -254,7 +256,7 @@ def _check_record(t, y):
     return t, y
 
 
-def fit_decay(t, y, *, t_start=None, omega=None, zeta=None, offset=True, iters=40, min_periods=2.0):
+def fit_decay(t, y, *, t_start=None, omega=None, zeta=None, offset=True, iters=40, min_periods=2.0, on_fail="warn"):
     """Least-squares fit of a decaying sinusoid to a record (section 3.1.3, a JAX alternative to eq. 3.43-3.46).
 
     Parameters
@@ -268,11 +270,15 @@ def fit_decay(t, y, *, t_start=None, omega=None, zeta=None, offset=True, iters=4
     Returns a :class:`DecayFit` with omega, omega_d, zeta.  Raises
     ``ValueError`` when the record holds fewer than ``min_periods`` periods of
     the fitted oscillation or shows no measurable decay (sigma not more than
-    three standard errors above zero); warns when the iteration did not
-    converge.  For batched or differentiable use call the kernel
+    three standard errors above zero).  When the iteration did not converge,
+    ``on_fail`` decides: "warn" (default, a RuntimeWarning), "raise" (a
+    RuntimeError) or "ignore" (``DecayFit.converged`` says so).  For batched or differentiable use call the kernel
     ``jshape.estimate._fit_decay`` under ``jax.vmap``/``jax.grad``.
     """
+    on_fail = _v.check_on_fail(on_fail)
     t, y = _check_record(t, y)
+    if t_start is not None:
+        _v.check_finite("t_start", t_start)
     t0 = float(t[0]) if t_start is None else float(t_start)
     w = (t >= t0).astype(float)
     if w.sum() < 16:
@@ -292,9 +298,11 @@ def fit_decay(t, y, *, t_start=None, omega=None, zeta=None, offset=True, iters=4
             f"record too short: it holds {periods:.2f} periods of the fitted oscillation, "
             f"fit_decay needs at least min_periods={min_periods}"
         )
-    if not bool(res.converged):
-        warnings.warn(f"fit_decay did not converge in iters={iters} iterations (rms residual {float(res.rms):.3g})",
-                      RuntimeWarning, stacklevel=2)
+    if not bool(res.converged) and on_fail != "ignore":
+        msg = f"fit_decay did not converge in iters={iters} iterations (rms residual {float(res.rms):.3g})"
+        if on_fail == "raise":
+            raise RuntimeError(msg)
+        warnings.warn(msg, RuntimeWarning, stacklevel=2)
     if not (float(res.sigma) > 3.0 * float(res.sigma_stderr)) or float(res.sigma) <= 0:
         raise ValueError(
             f"no measurable decay: fitted sigma = {float(res.sigma):.3g} 1/s with standard error "

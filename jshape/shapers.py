@@ -19,10 +19,13 @@ from .types import Shaper
 from . import validation as _v
 
 
-def _checked(omega, zeta, vtol=None):
+_NO_VTOL = object()
+
+
+def _checked(omega, zeta, vtol=_NO_VTOL):
     _v.check_positive("omega", omega)
     _v.check_zeta(zeta)
-    if vtol is not None:
+    if vtol is not _NO_VTOL:
         _v.check_vtol(vtol)
     omega = jnp.asarray(omega, dtype=float)
     zeta = jnp.asarray(zeta, dtype=float)
@@ -119,6 +122,10 @@ def ei(omega, zeta=0.0, vtol=0.05):
     zeta > 0: **published curve fit** eq. 2.17-2.18 (Singhose et al. 1994),
     fitted for 0 <= zeta <= 0.3 and 0 <= vtol <= 0.15; outside that range the
     shaper is an extrapolation.  Exact solutions: ``jshape.design.solve("ei", ...)``.
+    The fit can miss its own tolerance at the model: at vtol = 5 % it has
+    V(1) > 5 % for zeta of about 0.04 to 0.15 (5.06 % at zeta = 0.1), where its
+    insensitivity is 0; :func:`jshape.insensitivity` warns (``BandWarning``) and
+    :func:`jshape.band_info` flags it ("model_miss").
     """
     omega, zeta = _checked(omega, zeta, vtol)
     V = jnp.asarray(vtol, dtype=float)
@@ -302,9 +309,9 @@ def negative_amplitudes(rule, n):
     return _alternating(n, 2.0 if rule == PS else 1.0)
 
 
-def _negative(name, omega, zeta, vtol=None):
+def _negative(name, omega, zeta, vtol=_NO_VTOL):
     omega, zeta = _checked(omega, zeta, vtol)
-    if vtol is not None:
+    if vtol is not _NO_VTOL:
         _check_fit_vtol(vtol, name, closed_form_at_zero=False)
     row = TABLE_NEGATIVE[name]
     return _fit_shaper(row, omega, zeta, amplitudes=negative_amplitudes(row["rule"], len(row["t"])))

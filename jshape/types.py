@@ -22,39 +22,107 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
-def pytree_dataclass(cls=None, *, meta=()):
+def pytree_dataclass(cls=None, *, meta=(), checked=False):
     """Freeze ``cls`` as a dataclass and register it as a JAX pytree.
 
     Fields named in ``meta`` are static (hashable: shapes, counts, names);
     every other field is a child (an array leaf or a nested pytree).
+
+    ``checked=True``: the class validates its arguments in ``__post_init__``
+    when a user (or jshape) constructs it, and JAX's tree transformations
+    rebuild it *without* calling ``__init__`` -- their leaves are tracers,
+    jitted outputs (which may legitimately hold NaN lanes of a failed batch)
+    or the placeholder objects ``jax.vmap``/``jit`` use -- so validation never
+    runs on them (docs/decisions.md D50).
     """
 
     def wrap(c):
         c = dataclasses.dataclass(frozen=True)(c)
         names = [f.name for f in dataclasses.fields(c)]
         data = [n for n in names if n not in meta]
-        return jax.tree_util.register_dataclass(c, data_fields=data, meta_fields=list(meta))
+        if not checked:
+            return jax.tree_util.register_dataclass(c, data_fields=data, meta_fields=list(meta))
+        keys = [jax.tree_util.GetAttrKey(n) for n in data]
+        statics = [n for n in names if n in meta]
+
+        def flatten(x):
+            return [(k, getattr(x, n)) for k, n in zip(keys, data)], tuple(getattr(x, n) for n in statics)
+
+        def unflatten(aux, children):
+            return _unchecked(c, dict(zip(statics, aux)) | dict(zip(data, children)))
+
+        jax.tree_util.register_pytree_with_keys(c, flatten, unflatten)
+        return c
 
     return wrap if cls is None else wrap(cls)
 
 
-@pytree_dataclass
+def _unchecked(cls, fields):
+    """An instance of the frozen dataclass ``cls`` with ``fields`` set as given (no ``__init__``, no checks)."""
+    obj = object.__new__(cls)
+    for name, value in fields.items():
+        object.__setattr__(obj, name, value)
+    return obj
+
+
+def _host_array(name, v):
+    """``v`` as a real float array for a check (None for tracers and non-array placeholders)."""
+    if isinstance(v, jax.core.Tracer):
+        return None
+    if not isinstance(v, (list, tuple, float, int, np.ndarray, np.generic, jax.Array)):
+        raise ValueError(f"{name}={v!r} is invalid: allowed are arrays of real numbers")
+    try:
+        a = np.asarray(v)
+    except Exception as exc:  # ragged lists and the like
+        raise ValueError(f"{name} is invalid ({exc}): allowed are rectangular arrays of real numbers") from None
+    if a.dtype == object or not (np.issubdtype(a.dtype, np.number) or a.dtype == bool) \
+            or np.issubdtype(a.dtype, np.complexfloating):
+        raise ValueError(f"{name} has dtype {a.dtype} which is invalid: allowed are real numbers")
+    return a.astype(float)
+
+
+def check_impulses(amplitudes, times, name="Shaper"):
+    """Shape and value checks of an impulse sequence (concrete values only; tracers are skipped)."""
+    A = _host_array("amplitudes", amplitudes)
+    T = _host_array("times", times)
+    if A is None or T is None:
+        return
+    if A.ndim == 0 or T.ndim == 0:
+        raise ValueError(f"{name}: amplitudes and times must be arrays with at least one axis (impulses on the "
+                         f"last): got shapes {A.shape} and {T.shape}")
+    if A.shape != T.shape:
+        raise ValueError(f"{name}: amplitudes and times must have one shape: got {A.shape} and {T.shape}")
+    if A.shape[-1] == 0:
+        raise ValueError(f"{name}: amplitudes=empty is invalid: allowed is at least one impulse")
+    for label, a in (("amplitudes", A), ("times", T)):
+        if not np.all(np.isfinite(a)):
+            i = int(np.flatnonzero(~np.isfinite(a.ravel()))[0])
+            raise ValueError(f"{name}: {label}[{i}]={float(a.ravel()[i])!r} is invalid: allowed are finite values")
+
+
+@pytree_dataclass(checked=True)
 class Shaper:
     """An impulse sequence: amplitudes ``A_j`` applied at ``times`` ``t_j`` (eq. 2.4-2.7).
 
     Amplitudes need not be positive (negative PS/UM shapers, Tables 2.2-2.4).
     Construct with arrays of equal length; batched shapers (a leading batch
     axis on both arrays) are produced by ``jax.vmap`` over a constructor.
+
+    Construction with concrete values checks them (``ValueError`` naming the
+    argument): real numbers, one shape with at least one axis and at least one
+    impulse, finite.  Traced values (under ``jit``/``vmap``/``grad``) are not
+    checked, and JAX's tree transformations rebuild a Shaper without checks.
     """
 
     amplitudes: Any
     times: Any
 
     def __post_init__(self):
-        # Coerce to float arrays without breaking tracers or pytree unflattening
-        # (leaves may be arbitrary objects during jax tree transformations).
+        check_impulses(self.amplitudes, self.times)
+        # Coerce to float arrays without breaking tracers.
         for name in ("amplitudes", "times"):
             v = getattr(self, name)
             if isinstance(v, (list, tuple, float, int)):
@@ -94,12 +162,23 @@ class Shaper:
         return Shaper(jnp.take_along_axis(self.amplitudes, order, -1), jnp.take_along_axis(self.times, order, -1))
 
 
-@pytree_dataclass
+@pytree_dataclass(checked=True)
 class Mode:
-    """A second-order mode: natural frequency ``omega`` [rad/s] and damping ratio ``zeta`` (eq. 2.2)."""
+    """A second-order mode: natural frequency ``omega`` [rad/s] and damping ratio ``zeta`` (eq. 2.2).
+
+    Concrete values are checked at construction (omega finite > 0, 0 <= zeta < 1).
+    """
 
     omega: Any
     zeta: Any = 0.0
+
+    def __post_init__(self):
+        from . import validation as _v
+
+        for name in ("omega", "zeta"):
+            _host_array(name, getattr(self, name))
+        _v.check_positive("omega", self.omega)
+        _v.check_zeta(self.zeta)
 
     @property
     def omega_d(self):

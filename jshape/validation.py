@@ -20,10 +20,19 @@ def is_traced(x) -> bool:
     return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(x))
 
 
-def _concrete(x):
+def _concrete(x, name="value"):
     if is_traced(x):
         return None
-    return np.asarray(x, dtype=float)
+    try:
+        v = np.asarray(x)
+        if v.dtype == object or v.dtype.kind not in "biuf":
+            raise TypeError
+        v = v.astype(float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}={x!r:.60} is invalid: allowed are real numbers") from None
+    if v.size == 0:
+        raise ValueError(f"{name}=empty is invalid: allowed are one or more real numbers")
+    return v
 
 
 def _fail(name, value, allowed):
@@ -35,7 +44,7 @@ def _fail(name, value, allowed):
 
 
 def check_finite(name, x):
-    v = _concrete(x)
+    v = _concrete(x, name)
     if v is not None and not np.all(np.isfinite(v)):
         _fail(name, v, "finite values")
     return x
@@ -43,14 +52,14 @@ def check_finite(name, x):
 
 def check_positive(name, x):
     """omega, durations, lengths: finite and > 0."""
-    v = _concrete(x)
+    v = _concrete(x, name)
     if v is not None and (not np.all(np.isfinite(v)) or np.any(v <= 0)):
         _fail(name, v, "finite values > 0")
     return x
 
 
 def check_nonnegative(name, x):
-    v = _concrete(x)
+    v = _concrete(x, name)
     if v is not None and (not np.all(np.isfinite(v)) or np.any(v < 0)):
         _fail(name, v, "finite values >= 0")
     return x
@@ -58,7 +67,7 @@ def check_nonnegative(name, x):
 
 def check_zeta(x, name="zeta"):
     """Damping ratio: 0 <= zeta < 1 (underdamped modes only)."""
-    v = _concrete(x)
+    v = _concrete(x, name)
     if v is not None and (not np.all(np.isfinite(v)) or np.any(v < 0) or np.any(v >= 1)):
         _fail(name, v, "0 <= zeta < 1")
     return x
@@ -66,7 +75,7 @@ def check_zeta(x, name="zeta"):
 
 def check_vtol(x, name="vtol"):
     """Tolerable vibration as a fraction: 0 < vtol < 1."""
-    v = _concrete(x)
+    v = _concrete(x, name)
     if v is not None and (not np.all(np.isfinite(v)) or np.any(v <= 0) or np.any(v >= 1)):
         _fail(name, v, "0 < vtol < 1")
     return x
@@ -88,7 +97,37 @@ def check_choice(name, value, choices):
 
 
 def check_window(window, name="window"):
-    lo, hi = window
+    try:
+        lo, hi = (float(w) for w in window)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}={window!r:.60} is invalid: allowed is a pair (lo, hi) with 0 <= lo < hi < inf") \
+            from None
     if not (math.isfinite(lo) and math.isfinite(hi)) or lo < 0 or hi <= lo:
         raise ValueError(f"{name}={window!r} is invalid: allowed range is 0 <= lo < hi < inf")
     return float(lo), float(hi)
+
+
+ON_FAIL = ("raise", "warn", "ignore")
+
+
+def check_on_fail(on_fail, warn=None, *, default="warn", name="on_fail"):
+    """The failure policy of an entry: ``on_fail`` in "raise" | "warn" | "ignore" (docs/conventions.md).
+
+    ``warn`` is the old boolean spelling, still accepted: ``warn=True`` means
+    ``on_fail="warn"``, ``warn=False`` means ``on_fail="ignore"`` (with a
+    DeprecationWarning).  ``on_fail=None`` means ``default``.  Giving both
+    with different meanings is a ValueError.
+    """
+    if warn is not None:
+        import warnings
+
+        if not isinstance(warn, (bool, np.bool_)):
+            raise ValueError(f"warn={warn!r} is invalid: allowed values are True, False (or use {name}=...)")
+        mapped = "warn" if warn else "ignore"
+        warnings.warn(f"warn={bool(warn)} is deprecated: use {name}={mapped!r}", DeprecationWarning, stacklevel=3)
+        if on_fail is not None and on_fail != mapped:
+            raise ValueError(f"warn={bool(warn)} and {name}={on_fail!r} disagree: give only {name}")
+        return mapped
+    if on_fail is None:
+        return default
+    return check_choice(name, on_fail, ON_FAIL)

@@ -39,9 +39,17 @@ def transform(x, omega, zeta=0.0):
     return x.transform(pole(omega, zeta))
 
 
-def _vibration_at_pole(x, lam):
-    p = x.transform(lam)
-    return jnp.abs(p) * jnp.exp(-jnp.real(lam) * x.duration) / jnp.abs(x.distance)
+def check_move(x, name="x"):
+    """``x`` must be a move (a Shaper or a command: ``transform``, ``duration``, ``distance``); concrete
+    values: a nonzero distance (V divides by it).  ValueError otherwise."""
+    if not all(hasattr(type(x), a) for a in ("transform", "duration", "distance")):
+        raise ValueError(f"{name}={x!r:.80} is invalid: allowed are a jshape.Shaper or a jshape.commands command")
+    if isinstance(x, Shaper) and not _v.is_traced(x.amplitudes):
+        d = np.asarray(np.sum(np.asarray(x.amplitudes, dtype=float), axis=-1))
+        if np.any(d == 0):
+            raise ValueError(f"{name}: the amplitudes sum to 0, which is invalid: allowed is a nonzero sum (residual "
+                             f"vibration is relative to the net move)")
+    return x
 
 
 def residual_vibration(x, omega, zeta=0.0):
@@ -52,6 +60,7 @@ def residual_vibration(x, omega, zeta=0.0):
     For commands the transform is evaluated in closed form (segment integrals),
     never by sampling.
     """
+    check_move(x)
     _v.check_positive("omega", omega)
     _v.check_zeta(zeta)
     return _vibration_at_pole(x, pole(omega, zeta))
@@ -140,6 +149,7 @@ def sensitivity_surface(x, omegas, zetas, *, chunk_size=65536, shard=False):
     (unsharded), a factorised kernel needs only 2 sqrt(n) exponentials per
     impulse and damping ratio instead of n (docs/decisions.md, D7).
     """
+    check_move(x)
     _v.check_positive("omegas", omegas)
     _v.check_zeta(zetas, "zetas")
     chunk_size = _v.check_count("chunk_size", chunk_size)

@@ -436,8 +436,13 @@ def _check_args(family, durations, vtol, kind, zeta, counts, seeds):
     _v.check_choice("kind", kind, KINDS)
     _v.check_vtol(vtol)
     _v.check_zeta(zeta)
+    for name, val in (("zeta", zeta), ("vtol", vtol)):
+        if np.ndim(val) != 0:
+            raise ValueError(f"{name} has shape {np.shape(val)}, which is invalid: allowed is a scalar "
+                             f"(one front per call)")
     if _v.is_traced(durations):
         raise ValueError("durations must be concrete (they set the front's shape); vtol and zeta may be traced")
+    _v.check_positive("durations", durations)
     d = np.atleast_1d(np.asarray(durations, dtype=float))
     if d.ndim != 1 or d.size == 0:
         raise ValueError(f"durations={durations!r} is invalid: allowed values are a non-empty 1-d list")

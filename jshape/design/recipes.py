@@ -353,7 +353,7 @@ def _spec_tree():
 def _result_tree(reached):
     """Tree structure of a kernel's output (a padded result, with or without ``reached``), built without tracing."""
     z = np.zeros(())
-    res = SolveResult(Shaper(z, z), z, z, z, z, z, z, name=P.PaddedProblem.name, duration_bound=z, gap=z,
+    res = SolveResult(Shaper(np.zeros(1), np.zeros(1)), z, z, z, z, z, z, name=P.PaddedProblem.name, duration_bound=z, gap=z,
                       certified=z, kkt_residual=z, method="continuation")
     return jax.tree_util.tree_structure((res, z) if reached else res)
 
@@ -703,8 +703,18 @@ def _report(res, fam, on_fail, zetas=None, vtols=None, reached=None):
     return res
 
 
+#: omega range of the named-family solves (tested at both ends; at 1e308 the normalised times 2 pi / omega
+#: lose their exponent range and the solve returned NaN -- found by tests/test_fuzz.py).
+OMEGA_RANGE = (1e-200, 1e200)
+
+
 def _check_inputs(fam, omega, zetas, vtols, max_duration):
     _v.check_positive("omega", omega)
+    if not _v.is_traced(omega):
+        w = np.asarray(omega, dtype=float)
+        if np.any(w < OMEGA_RANGE[0]) or np.any(w > OMEGA_RANGE[1]):
+            raise ValueError(f"omega={float(w.ravel()[np.argmax(np.abs(np.log10(w.ravel())))])!r} is invalid: "
+                             f"allowed range is {OMEGA_RANGE[0]:g} <= omega <= {OMEGA_RANGE[1]:g} rad/s")
     _v.check_zeta(zetas, "zeta")
     _v.check_vtol(vtols)
     if max_duration is not None:
