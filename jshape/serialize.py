@@ -65,19 +65,21 @@ def encode(obj):
     """``obj`` as plain JSON data (the ``"object"`` member of :func:`to_json`'s document)."""
     import jax
 
+    if isinstance(obj, np.generic):  # before float: np.float64 is a float subclass
+        a = np.asarray(obj)
+        if a.dtype.kind not in "fcbiu":
+            raise ValueError(f"cannot encode a NumPy scalar of dtype {a.dtype}")
+        return {"scalar": a.dtype.str, "value": _num(a.item(), a.dtype.kind)}
     if obj is None or isinstance(obj, (str, bool)):
         return obj
     if isinstance(obj, int):
-        return obj
+        return int(obj)
     if isinstance(obj, float):
         return _float(obj)
     if isinstance(obj, jax.Array):
         return _array(np.asarray(obj), "jax")
     if isinstance(obj, np.ndarray):
         return _array(obj, "numpy")
-    if isinstance(obj, np.generic):
-        a = np.asarray(obj)
-        return {"scalar": a.dtype.str, "value": _num(a.item(), a.dtype.kind)}
     if isinstance(obj, tuple):
         return {"tuple": [encode(v) for v in obj]}
     if isinstance(obj, list):
