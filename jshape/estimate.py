@@ -43,7 +43,8 @@ __all__ = ["DecayFit", "LogDecrement", "fit_decay", "log_decrement", "zeta_from_
 
 
 def zeta_from_decrement(delta):
-    """Damping ratio from the logarithmic decrement delta per period, eq. 3.46."""
+    """Damping ratio from the logarithmic decrement delta per period, eq. 3.46 (delta finite >= 0)."""
+    _v.check_nonnegative("delta", delta)
     delta = jnp.asarray(delta, dtype=float)
     return delta / jnp.sqrt(4.0 * jnp.pi**2 + delta**2)
 

@@ -70,7 +70,14 @@ class FirmwareShaper:
         return Shaper(jnp.asarray(self.amplitudes), jnp.asarray(self.times))
 
 
+def _real(name, x):
+    if isinstance(x, bool) or not isinstance(x, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name}={x!r:.60} is invalid: allowed is a real number")
+    return float(x)
+
+
 def _check(freq, zeta, zmax=0.99):
+    freq, zeta = _real("freq", freq), _real("zeta", zeta)
     if not (math.isfinite(freq) and freq > 0):
         raise ValueError(f"freq={freq!r} is invalid: allowed range is finite values > 0 Hz")
     if not (0.0 <= zeta <= zmax):
@@ -85,6 +92,9 @@ def _norm(A, T):
 # ------------------------------------------------------------------ Klipper
 def klipper_shaper(name, freq, zeta=_klipper.DEFAULT_DAMPING_RATIO) -> FirmwareShaper:
     """Klipper's ``shaper_type`` at ``shaper_freq`` and ``damping_ratio`` (shaper_defs.py)."""
+    if not isinstance(name, str) or name not in _klipper._BY_NAME:
+        raise ValueError(f"name={name!r} is invalid: allowed Klipper types are {', '.join(_klipper._BY_NAME)}")
+    _check(freq, zeta, 1.0 - 1e-12)
     A, T = _klipper.get_shaper(name, freq, zeta)
     A, T = _norm(A, T)
     return FirmwareShaper("klipper", name, float(freq), float(zeta), A, T)

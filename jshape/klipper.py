@@ -147,8 +147,11 @@ _BY_NAME = {name: (func, fmin) for name, func, fmin in INPUT_SHAPERS}
 
 def get_shaper(name, shaper_freq, damping_ratio=DEFAULT_DAMPING_RATIO):
     """(A, T) of a named Klipper shaper (``input_shaper`` config ``shaper_type``); amplitudes not normalised."""
-    if name not in _BY_NAME:
+    if not isinstance(name, str) or name not in _BY_NAME:
         raise ValueError(f"shaper_type={name!r} is invalid: allowed values are {', '.join(_BY_NAME)}")
+    for label, val in (("shaper_freq", shaper_freq), ("damping_ratio", damping_ratio)):
+        if isinstance(val, bool) or not isinstance(val, (int, float, np.integer, np.floating)):
+            raise ValueError(f"{label}={val!r:.60} is invalid: allowed is a real number")
     if not (math.isfinite(shaper_freq) and shaper_freq > 0):
         raise ValueError(f"shaper_freq={shaper_freq!r} is invalid: allowed range is finite values > 0")
     if not (0.0 <= damping_ratio < 1.0):

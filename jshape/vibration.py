@@ -44,11 +44,15 @@ def check_move(x, name="x"):
     values: a nonzero distance (V divides by it).  ValueError otherwise."""
     if not all(hasattr(type(x), a) for a in ("transform", "duration", "distance")):
         raise ValueError(f"{name}={x!r:.80} is invalid: allowed are a jshape.Shaper or a jshape.commands command")
-    if isinstance(x, Shaper) and not _v.is_traced(x.amplitudes):
-        d = np.asarray(np.sum(np.asarray(x.amplitudes, dtype=float), axis=-1))
+    if isinstance(x, Shaper):
+        d = None if _v.is_traced(x.amplitudes) else np.sum(np.asarray(x.amplitudes, dtype=float), axis=-1)
+    else:
+        leaves = jax.tree_util.tree_leaves(x)
+        d = None if (not leaves or _v.is_traced(leaves)) else np.asarray(x.distance, dtype=float)
+    if d is not None:
         if np.any(d == 0):
-            raise ValueError(f"{name}: the amplitudes sum to 0, which is invalid: allowed is a nonzero sum (residual "
-                             f"vibration is relative to the net move)")
+            raise ValueError(f"{name}: the net move (sum of amplitudes, distance) is 0, which is invalid: allowed is "
+                             f"a nonzero distance (residual vibration is relative to the net move)")
     return x
 
 
