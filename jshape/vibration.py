@@ -42,13 +42,15 @@ def transform(x, omega, zeta=0.0):
 def check_move(x, name="x"):
     """``x`` must be a move (a Shaper or a command: ``transform``, ``duration``, ``distance``); concrete
     values: a nonzero distance (V divides by it).  ValueError otherwise."""
-    if not all(hasattr(type(x), a) for a in ("transform", "duration", "distance")):
+    if not (hasattr(x, "transform") and all(hasattr(type(x), a) or a in getattr(x, "__dataclass_fields__", ())
+                                            for a in ("duration", "distance"))):
         raise ValueError(f"{name}={x!r:.80} is invalid: allowed are a jshape.Shaper or a jshape.commands command")
     if isinstance(x, Shaper):
         d = None if _v.is_traced(x.amplitudes) else np.sum(np.asarray(x.amplitudes, dtype=float), axis=-1)
     else:
         leaves = jax.tree_util.tree_leaves(x)
-        d = None if (not leaves or _v.is_traced(leaves)) else np.asarray(x.distance, dtype=float)
+        d = None if (not leaves or _v.is_traced(leaves)) else x.distance
+        d = None if (d is None or _v.is_traced(d)) else np.asarray(d, dtype=float)  # (ops under a jit trace)
     if d is not None:
         if np.any(d == 0):
             raise ValueError(f"{name}: the net move (sum of amplitudes, distance) is 0, which is invalid: allowed is "
