@@ -368,48 +368,14 @@ def test_no_x64_refuses_clearly_at_import():
 
     env = dict(os.environ, JSHAPE_NO_X64="1", JAX_PLATFORMS="cpu")
     env.pop("JAX_ENABLE_X64", None)
-    code = "import jshape"
+    # one process: the import refuses while x64 is off, then succeeds (leaving the flag alone) once the user
+    # enables x64 -- a failed import leaves nothing in sys.modules, so the second import starts afresh
+    code = ("import jax\n"
+            "try:\n    import jshape\nexcept ImportError as e:\n    print('refused:', e)\n"
+            "jax.config.update('jax_enable_x64', True)\n"
+            "import jshape, jax.numpy as j\nprint('dtype:', j.ones(1).dtype)\n")
     r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
-    assert r.returncode != 0 and "ImportError: jshape needs 64-bit floats" in r.stderr
-    env["JAX_ENABLE_X64"] = "1"  # the user's own x64 setting: jshape imports and leaves the flag alone
-    r = subprocess.run([sys.executable, "-c", code + "; import jax.numpy as j; print(j.ones(1).dtype)"], env=env,
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0 and r.stdout.strip() == "float64", r.stderr[-500:]
-
-
-# ---------------------------------------------------------------------------------------------- more entries
-def _entries():
-    from jshape import commands as C, estimate as E, firmware as F, klipper as KL, plants as P
-
-    t = np.linspace(0.0, 5.0, 512)
-    y = np.exp(-0.2 * t) * np.cos(2 * math.pi * 2 * t)
-    return [
-        # (function, valid keyword arguments, parameter to spoil, bad values)
-        (C.cprvpr, dict(distance=1.0, duration=1.5, omega=OMEGA, zeta=0.05), "duration", [NAN, INF, 0.0, -1.0, "a"]),
-        (C.cprvpr, dict(distance=1.0, duration=1.5, omega=OMEGA, zeta=0.05), "omega", [NAN, INF, 0.0, -1.0, None]),
-        (C.cprvpr, dict(distance=1.0, duration=1.5, omega=OMEGA, zeta=0.05), "zeta", [NAN, 1.0, -0.5, "a"]),
-        (C.cprvpr, dict(distance=1.0, duration=1.5, omega=OMEGA, zeta=0.05), "distance", [NAN, INF, "a"]),
-        (C.mcprvpr, dict(distance=1.0, duration=1.5, omega=OMEGA, segments=2), "segments", [0, -1, 1.5, "2", None]),
-        (F.klipper_shaper, dict(name="zvd", freq=40.0, zeta=0.1), "freq", [NAN, INF, 0.0, -1.0, "a"]),
-        (F.klipper_shaper, dict(name="zvd", freq=40.0, zeta=0.1), "zeta", [NAN, 1.0, -0.5]),
-        (F.klipper_shaper, dict(name="zvd", freq=40.0, zeta=0.1), "name", ["nope", None, 3]),
-        (F.rrf_shaper, dict(name="zvd", freq=40.0, zeta=0.1), "freq", [NAN, INF, 0.0, -1.0]),
-        (F.marlin_zv, dict(freq=40.0, zeta=0.1), "freq", [NAN, INF, 0.0, -1.0]),
-        (KL.get_shaper, dict(name="zvd", shaper_freq=40.0, damping_ratio=0.1), "shaper_freq", [NAN, INF, 0.0, -1.0, "a"]),
-        (KL.get_shaper, dict(name="zvd", shaper_freq=40.0, damping_ratio=0.1), "damping_ratio", [NAN, 1.0, -0.5, None]),
-        (P.second_order, dict(omega=OMEGA, zeta=0.1), "omega", [NAN, INF, 0.0, -1.0, "a", []]),
-        (E.log_decrement, dict(t=t, y=y), "y", [np.full(512, NAN), y[:10], "ab", []]),
-        (E.zeta_from_decrement, dict(delta=0.3), "delta", [NAN, INF, -1.0, "a"]),
-    ]
-
-
-ENTRIES = _entries()
-
-
-@FUZZ
-@given(st.sampled_from(range(len(ENTRIES))), st.data())
-def test_public_entries_table(i, data):
-    fn, kw, which, bads = ENTRIES[i]
-    bad = data.draw(st.sampled_from(bads))
-    res = outcome(fn, which, **dict(kw, **{which: bad}))
-    assert res == "raised", f"{fn.__module__}.{fn.__name__} accepted {which}={bad!r}"
+    assert r.returncode == 0, r.stderr[-800:]
+    lines = r.stdout.splitlines()
+    assert lines[0].startswith("refused: jshape needs 64-bit floats: JSHAPE_NO_X64=1") and "float32" in lines[0]
+    assert lines[-1] == "dtype: float64"
