@@ -39,9 +39,23 @@ def transform(x, omega, zeta=0.0):
     return x.transform(pole(omega, zeta))
 
 
-def _vibration_at_pole(x, lam):
-    p = x.transform(lam)
-    return jnp.abs(p) * jnp.exp(-jnp.real(lam) * x.duration) / jnp.abs(x.distance)
+def check_move(x, name="x"):
+    """``x`` must be a move (a Shaper or a command: ``transform``, ``duration``, ``distance``); concrete
+    values: a nonzero distance (V divides by it).  ValueError otherwise."""
+    if not (hasattr(x, "transform") and all(hasattr(type(x), a) or a in getattr(x, "__dataclass_fields__", ())
+                                            for a in ("duration", "distance"))):
+        raise ValueError(f"{name}={x!r:.80} is invalid: allowed are a jshape.Shaper or a jshape.commands command")
+    if isinstance(x, Shaper):
+        d = None if _v.is_traced(x.amplitudes) else np.sum(np.asarray(x.amplitudes, dtype=float), axis=-1)
+    else:
+        leaves = jax.tree_util.tree_leaves(x)
+        d = None if (not leaves or _v.is_traced(leaves)) else x.distance
+        d = None if (d is None or _v.is_traced(d)) else np.asarray(d, dtype=float)  # (ops under a jit trace)
+    if d is not None:
+        if np.any(d == 0):
+            raise ValueError(f"{name}: the net move (sum of amplitudes, distance) is 0, which is invalid: allowed is "
+                             f"a nonzero distance (residual vibration is relative to the net move)")
+    return x
 
 
 def residual_vibration(x, omega, zeta=0.0):
@@ -52,6 +66,7 @@ def residual_vibration(x, omega, zeta=0.0):
     For commands the transform is evaluated in closed form (segment integrals),
     never by sampling.
     """
+    check_move(x)
     _v.check_positive("omega", omega)
     _v.check_zeta(zeta)
     return _vibration_at_pole(x, pole(omega, zeta))
@@ -140,6 +155,7 @@ def sensitivity_surface(x, omegas, zetas, *, chunk_size=65536, shard=False):
     (unsharded), a factorised kernel needs only 2 sqrt(n) exponentials per
     impulse and damping ratio instead of n (docs/decisions.md, D7).
     """
+    check_move(x)
     _v.check_positive("omegas", omegas)
     _v.check_zeta(zetas, "zetas")
     chunk_size = _v.check_count("chunk_size", chunk_size)
