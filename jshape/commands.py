@@ -21,6 +21,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._kernels import phi1
 from .types import Shaper, pytree_dataclass
@@ -50,12 +51,30 @@ def _as_float(x):
     return jnp.asarray(x, dtype=float)
 
 
+def _check_fields(obj, finite=(), positive=(), same_length=()):
+    """Construction-time checks of a command's concrete fields (skipped for traced values; JAX's tree
+    rebuilds skip them entirely, docs/decisions.md D50): ``ValueError`` naming the class and field."""
+    name = type(obj).__name__
+    for f in finite:
+        _v.check_finite(f"{name}.{f}", getattr(obj, f))
+    for f in positive:
+        _v.check_positive(f"{name}.{f}", getattr(obj, f))
+    if same_length:
+        sizes = {f: np.shape(getattr(obj, f))[-1:] for f in same_length if not _v.is_traced(getattr(obj, f))}
+        if len(set(sizes.values())) > 1:
+            shown = ", ".join(f"{f}: {n[0] if n else 'scalar'}" for f, n in sizes.items())
+            raise ValueError(f"{name}: per-segment fields have different lengths ({shown}): allowed is one length")
+
+
 # ---------------------------------------------------------------- base commands
-@pytree_dataclass
+@pytree_dataclass(checked=True)
 class Step(_Command):
     """A step of ``distance`` at t = 0 (the unshaped command)."""
 
     distance: Any = 1.0
+
+    def __post_init__(self):
+        _check_fields(self, finite=("distance",))
 
     @property
     def duration(self):
@@ -74,12 +93,15 @@ class Step(_Command):
         return jnp.zeros_like(_as_float(t))
 
 
-@pytree_dataclass
+@pytree_dataclass(checked=True)
 class Ramp(_Command):
     """Constant velocity ``distance/duration`` on [0, duration] (Fig. 2.3)."""
 
     distance: Any
     duration: Any
+
+    def __post_init__(self):
+        _check_fields(self, finite=("distance",), positive=("duration",))
 
     def transform(self, lam):
         return self.distance * phi1(lam * self.duration)
@@ -96,13 +118,20 @@ class Ramp(_Command):
         return jnp.zeros_like(_as_float(t))
 
 
-@pytree_dataclass
+@pytree_dataclass(checked=True)
 class Trapezoid(_Command):
     """Trapezoidal velocity: constant acceleration for ``accel_time``, cruise, symmetric deceleration."""
 
     distance: Any
     duration: Any
     accel_time: Any
+
+    def __post_init__(self):
+        _check_fields(self, finite=("distance",), positive=("duration", "accel_time"))
+        if not _v.is_traced((self.duration, self.accel_time)) and np.any(
+                np.asarray(self.accel_time, float) > 0.5 * np.asarray(self.duration, float)):
+            raise ValueError(f"Trapezoid.accel_time={float(np.max(self.accel_time))!r} is invalid: allowed range is "
+                             f"0 < accel_time <= duration / 2 = {0.5 * float(np.min(self.duration))!r}")
 
     @property
     def peak_velocity(self):
@@ -137,7 +166,7 @@ class Trapezoid(_Command):
 
 
 # ---------------------------------------------------------------- shaped commands
-@pytree_dataclass
+@pytree_dataclass(checked=True)
 class Shaped(_Command):
     """A base command convolved with an impulse shaper: sum_j A_j base(t - t_j).
 
@@ -146,6 +175,12 @@ class Shaped(_Command):
 
     base: Any
     shaper: Shaper
+
+    def __post_init__(self):
+        if not isinstance(self.shaper, Shaper):
+            raise ValueError(f"Shaped.shaper={type(self.shaper).__name__} is invalid: allowed is a jshape.Shaper")
+        if not hasattr(self.base, "transform"):
+            raise ValueError(f"Shaped.base={type(self.base).__name__} is invalid: allowed is a jshape command")
 
     @property
     def duration(self):
@@ -174,7 +209,7 @@ class Shaped(_Command):
 
 
 # ---------------------------------------------------------------- trigonometric segments
-@pytree_dataclass
+@pytree_dataclass(checked=True)
 class TrigSegments(_Command):
     """Consecutive segments k = 0..K-1 starting at ``starts[k]``, lasting ``durations[k]``.
 
@@ -192,6 +227,10 @@ class TrigSegments(_Command):
     c0: Any
     c1: Any
     c2: Any
+
+    def __post_init__(self):
+        fields = ("starts", "durations", "rates", "c0", "c1", "c2")
+        _check_fields(self, finite=fields, positive=("durations",), same_length=fields)
 
     @property
     def duration(self):
@@ -513,7 +552,7 @@ def _safe_hypot(a, b):
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, s, 1.0)), 0.0)
 
 
-@pytree_dataclass
+@pytree_dataclass(checked=True)
 class Segmented(_Command):
     """K consecutive CPRVPR-form segments with free durations and distance fractions.
 
@@ -543,6 +582,10 @@ class Segmented(_Command):
     fractions: Any
     cycloid: Any
     versine: Any
+
+    def __post_init__(self):
+        fields = ("durations", "fractions", "cycloid", "versine")
+        _check_fields(self, finite=("distance",) + fields, positive=("durations",), same_length=fields)
 
     # ---------------------------------------------------------------- layout
     @property

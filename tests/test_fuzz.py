@@ -379,3 +379,31 @@ def test_no_x64_refuses_clearly_at_import():
     lines = r.stdout.splitlines()
     assert lines[0].startswith("refused: jshape needs 64-bit floats: JSHAPE_NO_X64=1") and "float32" in lines[0]
     assert lines[-1] == "dtype: float64"
+
+
+# ---------------------------------------------------------------------------------------------- commands
+COMMAND_BAD = [
+    (lambda: jshape.commands.Step(NAN), "Step.distance"),
+    (lambda: jshape.commands.Ramp(1.0, 0.0), "Ramp.duration"),
+    (lambda: jshape.commands.Ramp(INF, 1.0), "Ramp.distance"),
+    (lambda: jshape.commands.Trapezoid(1.0, 1.0, 0.6), "Trapezoid.accel_time"),
+    (lambda: jshape.commands.Trapezoid(1.0, -1.0, 0.1), "Trapezoid.duration"),
+    (lambda: jshape.commands.Shaped(jshape.commands.Step(1.0), [1.0]), "Shaped.shaper"),
+    (lambda: jshape.commands.Shaped(3.0, jshape.Shaper([1.0], [0.0])), "Shaped.base"),
+    (lambda: jshape.commands.TrigSegments([0.0, 1.0], [1.0], [1.0, 1.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]),
+     "TrigSegments"),
+    (lambda: jshape.commands.TrigSegments([0.0], [NAN], [1.0], [0.0], [0.0], [0.0]), "TrigSegments.durations"),
+]
+
+
+@pytest.mark.parametrize("make,name", COMMAND_BAD, ids=[n for _, n in COMMAND_BAD])
+def test_commands_validate_at_construction(make, name):
+    with pytest.raises(ValueError, match=name.replace(".", r"\.")):
+        make()
+
+
+def test_commands_under_transformations_are_not_validated():
+    # traced fields pass through (checks need concrete values); the transform of a valid ramp is unchanged
+    ramp = lambda d: jshape.commands.Ramp(1.0, d).transform(1j)
+    assert np.isfinite(jax.jit(ramp)(0.5))
+    assert np.isclose(jax.jit(ramp)(0.5), jshape.commands.Ramp(1.0, 0.5).transform(1j))
