@@ -206,12 +206,14 @@ def test_convex_solution_is_differentiable_under_jit_vmap_grad():
 
     gz, gv = jax.jit(jax.grad(f, argnums=(0, 1)))(0.1, 0.05)
     h = 1e-5
-    fz = (float(f(0.1 + h, 0.05)) - float(f(0.1 - h, 0.05))) / (2 * h)
+    f_zp, f_zm = float(f(0.1 + h, 0.05)), float(f(0.1 - h, 0.05))
+    fz = (f_zp - f_zm) / (2 * h)
     fv = (float(f(0.1, 0.05 + h)) - float(f(0.1, 0.05 - h))) / (2 * h)
     np.testing.assert_allclose([float(gz), float(gv)], [fz, fv], rtol=1e-6)
     assert abs(fz) > 0.1 and abs(fv) > 1
-    batch = jax.vmap(f)(jnp.asarray([0.1, 0.1 + h]), jnp.asarray([0.05, 0.05]))
-    np.testing.assert_allclose(np.asarray(batch), [float(f(0.1, 0.05)), float(f(0.1 + h, 0.05))], rtol=1e-12)
+    # vmap over zeta: each lane equals its own concrete solve (the two already made above)
+    batch = jax.vmap(f)(jnp.asarray([0.1 + h, 0.1 - h]), jnp.asarray([0.05, 0.05]))
+    np.testing.assert_allclose(np.asarray(batch), [f_zp, f_zm], rtol=1e-12)
 
 
 def test_bad_input_and_non_convex_requests():
