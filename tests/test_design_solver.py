@@ -277,3 +277,21 @@ def test_families_cover_the_issue_names_and_are_square():
         p = FAMILIES[n].problem
         assert p.square, n
     assert R.constraint_set("PS_ZV").amplitudes == (1.0, -2.0, 2.0)
+
+
+def test_ladder_flags_the_branch_end_in_one_pass_like_the_per_element_path():
+    """A 41-zeta 3H-EI table (the ladder path, >= 32 elements) across the end of its branch (~0.275 at 5 %):
+    the elements it flags and the roots it returns are those of the independent per-element continuation (fewer
+    than 32 elements), run here on the six zetas around the end."""
+    z = np.linspace(0.0, 0.3, 41)
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        lad = solve_batch("ei3h", OMEGA, z, 0.05, on_fail="warn")
+    conv = np.asarray(lad.converged)
+    assert conv[:37].all() and not conv[37:].any()  # a prefix: the branch ends between 0.27 and 0.2775
+    assert any("no solution" in str(x.message) and "(4 of 41 elements)" in str(x.message) for x in w)
+    sub = np.flatnonzero(z > 0.25)
+    one = solve_batch("ei3h", OMEGA, z[sub], 0.05, on_fail="ignore")
+    ok = np.asarray(one.converged)
+    np.testing.assert_array_equal(ok, conv[sub])
+    np.testing.assert_allclose(np.asarray(one.times)[ok], np.asarray(lad.times)[sub][ok], atol=1e-12)

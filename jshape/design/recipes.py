@@ -551,8 +551,8 @@ _LADDER_MIN = 32
 def _ladder(fam, om, z, v, xa, ita, nva):
     """Shared-vtol batches: sequential continuation along a coarse zeta ladder, cubic interpolation of
     its roots as seeds, one vmapped Newton correction; lanes that fail fall back to per-element
-    continuation, except those at or beyond the node where the ladder's own continuation failed (the
-    branch ends there: they are flagged in one pass)."""
+    continuation, except those above the ladder's last converged node when a later node failed (the
+    branch ends there: they are flagged in one pass, from one probe lane continued alone)."""
     zn = np.asarray(z)
     zmax = float(zn.max())
     L = _LADDER_NODES
@@ -566,7 +566,8 @@ def _ladder(fam, om, z, v, xa, ita, nva):
     K = L if okl.all() else int(np.argmin(okl))  # converged prefix of the ladder (the branch may end)
     if K < 4:
         return None, None
-    z_end = zl[K] if K < L else np.inf  # the first ladder node whose own continuation failed
+    # lanes above the ladder's last converged node, when a later node failed: the branch may end there
+    z_last = zl[K - 1] if K < L else np.inf
     Xl = _decisions(fam, lad)[:K]
     zl = zl[:K]
     # cubic Lagrange interpolation on the 4 nearest ladder nodes (targets beyond the prefix extrapolate
@@ -591,9 +592,9 @@ def _ladder(fam, om, z, v, xa, ita, nva):
     res = _unpad(fam, res)
     reached = np.stack([np.where(np.asarray(res.converged), zn, np.minimum(zn, zl[K - 1])),
                         np.full(n, vl)], axis=1)
-    # lanes that failed the correction retry their own continuation, except those at or beyond the
-    # ladder's failed node (their path is the one that already failed there)
-    bad = ~np.asarray(res.converged) & (zn < z_end)
+    # lanes that failed the correction retry their own continuation, except those above the ladder's last
+    # converged node when a later node failed (their path is the one that already failed there)
+    bad = ~np.asarray(res.converged) & (zn <= z_last)
     if bad.any():
         ib = np.flatnonzero(bad)
         om, z, v = np.asarray(om), np.asarray(z), np.asarray(v)
@@ -606,11 +607,11 @@ def _ladder(fam, om, z, v, xa, ita, nva):
             return a
 
         res = jax.tree_util.tree_map(put, res, sub)
-    # lanes beyond the ladder's failed node: the lowest of them is continued on its own from the anchor (one
+    # lanes beyond the ladder's last converged node: the lowest of them is continued on its own from the anchor (one
     # lane); if that path also stops, every such lane carries its last root and end point (where the branch
     # ends, diagnosed like any per-element path); if it converges, the ladder's stop was not the branch's end and
     # every such lane gets its own continuation
-    beyond = ~np.asarray(res.converged) & (zn >= z_end)
+    beyond = ~np.asarray(res.converged) & (zn > z_last)
     if beyond.any():
         ib = np.flatnonzero(beyond)
         om_, z_, v_ = np.asarray(om, float), np.asarray(z, float), np.asarray(v, float)
