@@ -4,8 +4,9 @@
 
 Run after changing any source a kernel depends on (tests/test_exported.py fails until then).  Exports are
 lowered for the CPU at the shapes the library calls them with: the family kernels at their two size tiers, the
-convex path's shape-keyed kernels (jshape._exported.ShapeKeyed) at every argument structure met by the workloads in
-:func:`convex_workloads` (the README's and the tutorial's problems, and the fronts of every family).
+convex path's and the command optimiser's shape-keyed kernels (jshape._exported.ShapeKeyed) at every argument
+structure met by the workloads in :func:`convex_workloads` (the README's and the tutorial's problems, and the fronts
+of every family) and :func:`command_workloads` (the README's and the latency benchmark's optimize_command).
 """
 import sys
 import time
@@ -33,6 +34,16 @@ def convex_workloads():
             print(f"  front {fam} {kind}", file=sys.stderr)
 
 
+def command_workloads():
+    """The README's and the latency benchmark's optimize_command calls (one structure each), run once."""
+    from jshape import design
+
+    for seeds in (32, None):  # the README passes seeds=32; the benchmark and a plain call use the default
+        kw = {} if seeds is None else {"seeds": seeds}
+        design.optimize_command(1.5 * 2 * np.pi / 4.789, omega=4.789, max_segments=4, on_fail="ignore", **kw)
+        print(f"  optimize_command seeds={seeds}", file=sys.stderr)
+
+
 def main():
     t0 = time.perf_counter()
     for old in _exported.manifest().copy():
@@ -44,6 +55,7 @@ def main():
         print(f"wrote {path} ({path.stat().st_size} bytes, {time.perf_counter() - t0:.1f} s)", file=sys.stderr)
     _exported.RECORDING = recorded = {}
     convex_workloads()
+    command_workloads()
     _exported.RECORDING = None
     for key, (kernel, tree, leaves, static) in sorted(recorded.items()):
         path = _exported.write_recorded(key, kernel, tree, leaves, static)

@@ -17,6 +17,7 @@ an export is stale, so CI says when to re-run the script.
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import inspect
 import json
@@ -60,6 +61,20 @@ def source_hash(sources):
         else:
             _code(h, obj.__code__)
     return h.hexdigest()
+
+
+def module_sources(*modules):
+    """Every function and class defined in ``modules`` (jitted wrappers unwrapped), for kernels built from many
+    helpers: an edit to any of them makes the export stale, none can be forgotten in a hand-kept list."""
+    out = []
+    for mod in modules:
+        for name in sorted(vars(mod)):
+            obj = vars(mod)[name]
+            obj = getattr(obj, "fn", obj) if isinstance(obj, ShapeKeyed) else obj
+            obj = inspect.unwrap(obj) if callable(obj) else obj
+            if (inspect.isfunction(obj) or inspect.isclass(obj)) and obj.__module__ == mod.__name__:
+                out.append(obj)
+    return tuple(out)
 
 
 def manifest():
@@ -163,7 +178,10 @@ class ShapeKeyed:
         if fn is None:
             return self.jitted(*args, **static)
         out = fn(*[x if isinstance(x, jax.Array) else np.asarray(x) for x in leaves])
-        return out[0] if manifest()[key].get("single") else tuple(out)
+        entry = manifest()[key]
+        if "out_tree" in entry:  # a dict (possibly nested) of arrays: rebuilt from its recorded skeleton
+            return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(entry["out_tree"]), out)
+        return out[0] if entry.get("single") else tuple(out)
 
 
 def _dtype(x):
@@ -172,10 +190,13 @@ def _dtype(x):
 
 def write_recorded(key, kernel, tree, leaves, static):
     """Export one recorded structure of a :class:`ShapeKeyed` kernel (build script)."""
-    out = jax.eval_shape(kernel.fn, *jax.tree_util.tree_unflatten(tree, leaves), **static)
+    out = jax.eval_shape(functools.partial(kernel.fn, **static), *jax.tree_util.tree_unflatten(tree, leaves))
     path = write(key, kernel.flat(tree, static), leaves, kernel.sources())
     man = manifest()
-    man[key]["single"] = not isinstance(out, tuple)
+    man[key]["single"] = not isinstance(out, (tuple, dict))
+    if isinstance(out, dict):  # the output's structure, as nested dicts of leaf indices (JSON)
+        leaves_out, tree_out = jax.tree_util.tree_flatten(out)
+        man[key]["out_tree"] = jax.tree_util.tree_unflatten(tree_out, list(range(len(leaves_out))))
     man[key]["kernel"] = kernel.name
     _MANIFEST.write_text(json.dumps(man, indent=1, sort_keys=True) + "\n")
     return path

@@ -32,13 +32,13 @@ def test_exported_and_traced_kernels_agree():
     assert np.all(np.asarray(a[0].converged))
 
 
-def test_shape_keyed_convex_kernels_are_current():
-    """Every export of the convex path's shape-keyed kernels (KKT Newton, curve scan, reduced cost) has the
+def test_shape_keyed_kernels_are_current():
+    """Every export of the shape-keyed kernels (convex KKT Newton, curve scan, reduced cost; command optimiser) has the
     fingerprint of today's code; fails after an edit: re-run experiments/export_kernels.py."""
-    from jshape.design import convex  # noqa: F401  (registers the kernels)
+    from jshape.design import command_opt, convex  # noqa: F401  (registers the kernels)
 
     entries = {k: v for k, v in _exported.manifest().items() if v.get("kernel")}
-    assert {v["kernel"] for v in entries.values()} == {"kkt_newton", "scan_curves", "reduced_cost"}
+    assert {v["kernel"] for v in entries.values()} == {"kkt_newton", "scan_curves", "reduced_cost", "command_run"}
     for key, entry in entries.items():
         kernel = _exported.KERNELS[entry["kernel"]]
         assert entry["sources"] == _exported.source_hash(kernel.sources()), \
@@ -53,7 +53,6 @@ def test_shape_keyed_export_runs_and_agrees_with_the_jitted_kernel():
 
     p = Problem(None, (C.UnitSum(), C.Band(0.7, 1.3, 33), C.Positive(), C.Ordered()))
     kernels = [_exported.KERNELS[name] for name in ("kkt_newton", "scan_curves", "reduced_cost")]
-    used = []
     saved = _exported.RECORDING
     _exported.RECORDING = rec = {}
     try:
@@ -71,3 +70,29 @@ def test_shape_keyed_export_runs_and_agrees_with_the_jitted_kernel():
             k._exports = k._saved
     for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
         np.testing.assert_allclose(np.asarray(x, float), np.asarray(y, float), rtol=1e-12, atol=1e-14)
+
+
+def test_command_export_runs_and_reports_what_an_independent_evaluation_measures():
+    """The latency benchmark's optimize_command call hits its shipped export (a dict-valued kernel rebuilt from the
+    recorded output structure), and what it reports is what jshape's public exact evaluation (band edges to 1e-15
+    outside the kernel, tests/test_insensitivity.py checks it against SciPy) measures on the returned command."""
+    import warnings
+    from jshape.design import command_opt as co
+
+    saved = _exported.RECORDING
+    _exported.RECORDING = rec = {}
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            res = co.optimize_command(1.5 * 2 * np.pi / 4.789, omega=4.789, max_segments=4, on_fail="ignore")
+    finally:
+        _exported.RECORDING = saved
+    (key,) = [k for k in rec if k.startswith("command_run-")]
+    assert _exported.manifest().get(key) and co._run._exports.get(key) is not None, "no export for this call"
+    cmd = res.command
+    exact = jshape.insensitivity(cmd, 4.789, 0.0, 0.05, kind="symmetric")
+    assert abs(float(exact) - res.insensitivity) <= 1e-9
+    # every segment is zero-vibration at the model (eq. 2.34), so the layout is too
+    assert float(jshape.residual_vibration(cmd, 4.789, 0.0)) <= 1e-9
+    d = np.asarray(cmd.durations)
+    assert abs(d.sum() - 1.5 * 2 * np.pi / 4.789) <= 1e-12 and len(d) == res.segments

@@ -75,6 +75,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import sys
 import time
 import warnings
 from typing import Any, Optional
@@ -84,6 +85,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from .. import _exported
 from .. import validation as _v
 from ..commands import Segmented, Shaped, _individual_excursions, _project_excursions
 from .. import _kernels as K
@@ -353,8 +355,7 @@ def _exact_scores(cmd, T, mask, tau, bd, distance, omega, zeta, vtol, weights, s
             "jumps": _jumps(cmd), "max_overshoot": jnp.maximum(over, 0.0)}
 
 
-@functools.partial(jax.jit, static_argnames=("spec",))
-def _run(init, gain, masks, taus, distance, omega, zeta, vtol, bounds, weights, sh_amp, sh_time, lr, joint, cont,
+def _run_fn(init, gain, masks, taus, distance, omega, zeta, vtol, bounds, weights, sh_amp, sh_time, lr, joint, cont,
          symmetric, spec):
     """Optimise and score N layouts in one flat vmap (rows = duration x count x start).
 
@@ -406,6 +407,20 @@ def _run(init, gain, masks, taus, distance, omega, zeta, vtol, bounds, weights, 
         return out
 
     return jax.vmap(one)(init, gain, taus, bounds, masks)
+
+
+def _kernel_sources():
+    """What the command kernel is built from: every function and class of the modules it traces through."""
+    from .. import commands, types, vibration
+
+    return _exported.module_sources(sys.modules[__name__], commands, K, types, vibration) + (
+        optax.adam, optax.cosine_decay_schedule)
+
+
+#: The command optimiser's kernel: jitted, and exported ahead of time for the argument structures of the README's
+#: and the latency benchmark's calls (jshape/_exported.py :class:`~jshape._exported.ShapeKeyed`; rebuilt by
+#: experiments/export_kernels.py), so a fresh process skips its tracing and lowering.
+_run = _exported.ShapeKeyed("command_run", _run_fn, _kernel_sources, static_argnames=("spec",))
 
 
 # ----------------------------------------------------------------------------- results
@@ -650,7 +665,7 @@ def _run_counts(taus, omega, zeta, vtol, kind, distance, cons, sh_amp, sh_time, 
         flat = {k: jnp.asarray(_flat(v, B, C, S)) for k, v in init.items()}
         out = _run(flat, jnp.asarray(_flat(gain, B, C, S)), masks, tau_r, *scalars, bnd_r, jnp.asarray(w), *sh,
                    jnp.asarray(float(lr)), jnp.asarray(joint), jnp.asarray(joint and cont),
-                   jnp.asarray(kind == "symmetric"), spec)
+                   jnp.asarray(kind == "symmetric"), spec=spec)
         out = jax.tree.map(lambda a: np.asarray(a).reshape((B, C, S) + a.shape[1:]), out)
         out["score"] = out["insensitivities"][..., KINDS.index(kind)]
         out["family"] = np.full((B, C, S), "joint" if joint else "individual", dtype=object)
