@@ -40,6 +40,8 @@ def _code(h, code):
     for c in code.co_consts:
         if hasattr(c, "co_code"):
             _code(h, c)
+        elif isinstance(c, frozenset):  # set literals: their repr's order follows string hashing (per process)
+            h.update(repr(sorted(c, key=repr)).encode())
         else:
             h.update(repr(c).encode())
 
