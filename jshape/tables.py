@@ -20,12 +20,13 @@ import math
 import os
 import sys
 import time
+import warnings
 
 import jax.numpy as jnp
 
 from . import commands as C
 from . import shapers as S
-from .insensitivity import insensitivities, KINDS
+from .insensitivity import BandWarning, insensitivities, KINDS
 from .vibration import convolve
 
 OMEGA = 1.0
@@ -137,7 +138,13 @@ def compute(zeta=0.0, tables=("4.1", "4.2", "4.3"), progress=True):
                 print(f"[{done}/{total_rows}] Table {table} {method} ({time.perf_counter() - t0:.1f} s)", file=sys.stderr)
             for vtol, (p_rob, p_eff) in cols.items():
                 move = build(table, method, periods, vtol, zeta)
-                values = {k: float(v) for k, v in insensitivities(move, OMEGA, zeta, vtol).items()}
+                with warnings.catch_warnings(record=True) as caught:  # the thesis's own window: flagged per row
+                    warnings.simplefilter("always", BandWarning)
+                    values = {k: float(v) for k, v in insensitivities(move, OMEGA, zeta, vtol).items()}
+                for w in caught:
+                    if not issubclass(w.category, BandWarning):
+                        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+                cut = [str(w.message) for w in caught if issubclass(w.category, BandWarning)]
                 # prefer the usual (contiguous) kind unless another is clearly closer
                 match = min(KINDS, key=lambda k: (round(abs(values[k] - p_rob), 6), KINDS.index(k)))
                 dur = _periods(move, zeta)
@@ -149,7 +156,12 @@ def compute(zeta=0.0, tables=("4.1", "4.2", "4.3"), progress=True):
                     "printed": p_rob, **values, "match": match, "rel_diff": rel,
                     "printed_efficiency": p_eff, "efficiency": values[match] / dur,
                     "errata": ERRATA_REFS.get(key, "") if abs(rel) > TOL else "",
+                    "band_notes": cut,
                 })
+    n_cut = sum(1 for r in rows if r["band_notes"])
+    if progress and n_cut:
+        print(f"note: {n_cut} of {len(rows)} rows have a band that reaches the window end r = 2 (the thesis's window; "
+              "that kind is a lower bound there): listed in the tables' Markdown", file=sys.stderr)
     return rows
 
 
@@ -173,6 +185,11 @@ def markdown(rows, zeta=0.0):
     names = ", ".join(f"{r['method']} ({r['printed_duration']:g} periods, {r['vtol']:.0%})" for r in flagged) or "none"
     out.append(f"Rows: {len(rows)}; within 1 % of the printed value: {len(rows) - len(flagged)}; "
                f"beyond 1 %: {len(flagged)} ({names}).")
+    cut = [r for r in rows if r.get("band_notes")]
+    if cut:
+        out.append(f"Bands that reach the end of the window r = 2 (the thesis's window; the kind that measures them is a "
+                   f"lower bound): {len(cut)} rows, "
+                   + ", ".join(f"{r['method']} ({r['printed_duration']:g} periods, {r['vtol']:.0%})" for r in cut) + ".")
     out.append("")
     for table in dict.fromkeys(r["table"] for r in rows):
         out += [f"## {PRINTED[table]['title']}", "",
