@@ -548,6 +548,16 @@ _LADDER_NODES = 32
 _LADDER_MIN = 32
 
 
+def _put_lanes(res, sub, idx):
+    """``res`` with its lanes ``idx`` replaced by those of ``sub`` (NumPy copies of every leaf)."""
+    def put(a, b):
+        a = np.array(a)
+        a[idx] = np.asarray(b)
+        return a
+
+    return jax.tree_util.tree_map(put, res, sub)
+
+
 def _ladder(fam, om, z, v, xa, ita, nva):
     """Shared-vtol batches: sequential continuation along a coarse zeta ladder, cubic interpolation of
     its roots as seeds, one vmapped Newton correction; lanes that fail fall back to per-element
@@ -600,13 +610,7 @@ def _ladder(fam, om, z, v, xa, ita, nva):
         om, z, v = np.asarray(om), np.asarray(z), np.asarray(v)
         sub, sub_reached = _run_from_anchor(fam, om[ib], z[ib], v[ib], _steps(fam, z[ib], v[ib], None), xa, ita, nva)
         reached[ib] = np.asarray(sub_reached)
-
-        def put(a, b):
-            a = np.array(a)
-            a[ib] = np.asarray(b)
-            return a
-
-        res = jax.tree_util.tree_map(put, res, sub)
+        res = _put_lanes(res, sub, ib)
     # lanes beyond the ladder's last converged node: the lowest of them is continued on its own from the anchor (one
     # lane); if that path also stops, every such lane carries its last root and end point (where the branch
     # ends, diagnosed like any per-element path); if it converges, the ladder's stop was not the branch's end and
@@ -622,13 +626,7 @@ def _ladder(fam, om, z, v, xa, ita, nva):
             sub, sub_reached = _run_from_anchor(fam, om_[ib], z_[ib], v_[ib], _steps(fam, z_[ib], v_[ib], None),
                                                 xa, ita, nva)
             reached[ib] = np.asarray(sub_reached)
-
-            def put2(a, b):
-                a = np.array(a)
-                a[ib] = np.asarray(b)
-                return a
-
-            res = jax.tree_util.tree_map(put2, res, sub)
+            res = _put_lanes(res, sub, ib)
         else:
             A, T, F = (np.array(a) for a in (res.shaper.amplitudes, res.shaper.times, res.frequencies))
             A[ib] = np.asarray(one.shaper.amplitudes)[0]
