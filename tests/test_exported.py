@@ -50,6 +50,7 @@ def test_shape_keyed_export_runs_and_agrees_with_the_jitted_kernel():
     result of the jitted kernels bit for bit; its answer is checked independently in tests/test_convex.py."""
     from jshape.design import Problem, solve_problem
     from jshape.design import constraints as C
+    from jshape.design import convex  # noqa: F401  (registers the kernels; solve_problem imports it lazily)
 
     p = Problem(None, (C.UnitSum(), C.Band(0.7, 1.3, 33), C.Positive(), C.Ordered()))
     kernels = [_exported.KERNELS[name] for name in ("kkt_newton", "scan_curves", "reduced_cost")]
