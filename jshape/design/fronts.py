@@ -550,16 +550,25 @@ SEARCHES = ("auto", "lp", "gradient")
 
 
 def _kkt_candidate(family, kind, D, zeta, vtol, seeds):
-    """A front point from the band LP's best primal, polished in continuous time (width-mode KKT of
-    :mod:`jshape.design.convex`): any impulse count.  Returns a dict (amplitudes, times in T_d, exact
-    insensitivity of ``kind``, edges, KKT iterations) or None when the polish is not verified."""
+    """A front point from the band LP's primal solutions, polished in continuous time (width-mode KKT of
+    :mod:`jshape.design.convex`): any impulse count.  The widest LP primal is polished first; when its KKT
+    Newton does not verify (it can stall, e.g. PS at D = 1.9 T_d), the next widest, and so on.  Returns a dict
+    (amplitudes, times in T_d, exact insensitivity of ``kind``, edges, KKT iterations) or None when no polish
+    is verified."""
+    for seed in sorted(seeds, key=lambda sd: sd[3] - sd[2], reverse=True):
+        got = _kkt_polish(family, kind, D, zeta, vtol, seed)
+        if got is not None:
+            return got
+    return None
+
+
+def _kkt_polish(family, kind, D, zeta, vtol, seed):
+    """:func:`_kkt_candidate` from one LP primal ``seed`` = (amplitudes, times, lo, hi, active)."""
     from . import constraints as C
     from . import convex as X
     from .solver import make_context
 
-    if not seeds:
-        return None
-    amps, times, lo, hi, active = max(seeds, key=lambda sd: sd[3] - sd[2])
+    amps, times, lo, hi, active = seed
     c = 1.0 / np.sqrt(1.0 - zeta**2)  # T_d / T0: the convex kernels work in T0 units
     step = 1.5 * D / max(int(np.clip(np.ceil(30 * D), 16, 80)), 1)
     t, a = X.cluster(np.asarray(times) * c, np.asarray(amps), step * c)
