@@ -750,12 +750,33 @@ def _square_global(problem, ctx, omega, seeds, n_seeds, key, max_iter):
     return dataclasses.replace(res, note=note)
 
 
+@functools.lru_cache(maxsize=64)
+def _traced_convex(problem):
+    """The traced convex solve of ``problem`` as one jitted program (cached per problem).
+
+    Under a bare ``jax.grad`` / ``jax.jacfwd`` (no outer jit) every primitive of the callback, the custom_root
+    and its tangent solve would otherwise run as its own compiled program (386 of them for the tutorial's
+    two-mode problem: 16 s for a first gradient); inside an outer jit this nests as usual.
+    """
+    from . import convex as X
+
+    def run(omega, ctx):
+        blocks, _ = X.convex_blocks(problem, ctx)
+        return X.traced_solve(problem, blocks, omega, ctx)
+
+    return jax.jit(run)
+
+
 def _solve_convex(problem, blocks, omega, ctx, progress):
     from . import convex as X
 
     traced = _v.is_traced(omega) or _v.is_traced(ctx)
     if traced:
-        return X.traced_solve(problem, blocks, omega, ctx)
+        try:
+            run = _traced_convex(problem)
+        except TypeError:  # an unhashable user constraint: the same computation, op by op
+            return X.traced_solve(problem, blocks, omega, ctx)
+        return run(omega, ctx)
     ctx_np = jax.tree_util.tree_map(lambda a: np.asarray(a), ctx)
     out = X.solve_min_duration(problem, ctx_np, blocks, progress=progress)
     return X.to_result(problem, out, float(omega))
