@@ -715,7 +715,11 @@ def pareto_front(family, durations=None, vtol=0.05, kind="symmetric", *, zeta=0.
     if _v.is_traced(vtol) or _v.is_traced(zeta):
         kwargs = dict(counts=counts, seeds=seeds, bound=bound, key=key, n_first=n_first, n_out=n_out, n_in=n_in,
                       polish_steps=polish_steps, search=search)
-        return _traced_front(family, d, vtol, kind, zeta, kwargs)
+        try:
+            run = _traced_front_jit(family, tuple(float(x) for x in d), kind, tuple(sorted(kwargs.items())))
+        except TypeError:  # an unhashable option: the same computation, op by op
+            return _traced_front(family, d, vtol, kind, zeta, kwargs)
+        return run(vtol, zeta)
     front, _ = _front_core(family, d, vtol, kind, zeta, counts, seeds, bound, on_fail, key, progress, n_first,
                            n_out, n_in, polish_steps, seed_shapers, search)
     return front
@@ -829,6 +833,14 @@ TRACE_SLOTS = 64
 
 #: KKT slots of a traced front point (impulses, touches).
 _TRACE_KKT = (32, 16)
+
+
+@functools.lru_cache(maxsize=64)
+def _traced_front_jit(family, d, kind, kwargs):
+    """:func:`_traced_front` as one jitted program per front request (cached): under a bare ``jax.grad`` its
+    callback, KKT derivative and envelope terms would otherwise each compile op by op."""
+    durations, options = np.asarray(d, float), dict(kwargs)
+    return jax.jit(lambda vtol, zeta: _traced_front(family, durations, vtol, kind, zeta, options))
 
 
 def _traced_front(family, d, vtol, kind, zeta, kwargs):
