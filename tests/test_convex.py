@@ -224,3 +224,19 @@ def test_bad_input_and_non_convex_requests():
                       method="convex")
     with pytest.raises(ValueError, match="method"):
         solve_problem(Problem(3, (C.UnitSum(), C.ZeroVibration(), C.Positive())), OMEGA, method="fast")
+
+
+def test_um_hull_answers_are_um_or_say_why():
+    """The convex path solves the UM hull (partial sums in [0, 1]); an answer with a switch split over two
+    neighbouring impulses is merged back to a UM shaper at the amplitude-weighted time, and a genuinely
+    fractional one is reported, never returned as UM (two such cases were silent failures in a composed campaign)."""
+    from jshape.design.convex import _as_unity
+
+    t = np.array([0.0, 0.30, 0.31, 0.7])
+    a = np.array([1.0, -0.6, -0.4, 1.0])
+    tm, am, why = _as_unity(t, a)
+    assert why is None
+    np.testing.assert_array_equal(am, [1.0, -1.0, 1.0])
+    np.testing.assert_allclose(tm, [0.0, 0.6 * 0.30 + 0.4 * 0.31, 0.7], rtol=0, atol=1e-15)
+    _, _, why = _as_unity(np.array([0.0, 0.3, 0.7]), np.array([1.0, -0.5, 0.5]))
+    assert why is not None and "fractional" in why

@@ -1087,6 +1087,31 @@ def feasible_primal(blocks, lp, sol, *, attempts=8):
         lp.margin, lp.exchange_tol = 1.0, 1e-6
 
 
+def _as_unity(t, a, level=1.0, tol=1e-9):
+    """A UM-hull solution (partial sums in [0, 1]) as a UM shaper, when it is one up to split impulses.
+
+    The hull's optimum can come back with one switch split over neighbouring impulses of the same sign
+    (e.g. -0.686 and -0.314 a few grid steps apart, an LP primal on a degenerate face).  Runs of same-sign
+    impulses are merged into one at their amplitude-weighted mean time; the result is returned when every
+    merged amplitude is +-level, alternating (eq. 2.27).  Returns (times, amplitudes, None) or the input with
+    the reason it is not UM (the caller then reports the solve as not converged, never as a UM answer).
+    """
+    a = np.asarray(a, float)
+    t = np.asarray(t, float)
+    keep = np.abs(a) > tol * level
+    tt, aa = t[keep], a[keep]
+    if aa.size == 0:
+        return t, a, "no impulses"
+    runs = np.concatenate([[0], np.flatnonzero(np.sign(aa[1:]) != np.sign(aa[:-1])) + 1, [aa.size]])
+    am = np.asarray([aa[i:j].sum() for i, j in zip(runs[:-1], runs[1:])])
+    tm = np.asarray([np.dot(aa[i:j], tt[i:j]) / aa[i:j].sum() for i, j in zip(runs[:-1], runs[1:])])
+    if am.size % 2 == 1 and np.all(np.abs(np.abs(am) - level) <= 1e-6 * level):
+        return tm - tm[0], np.sign(am) * level, None
+    worst = float(np.max(np.abs(np.abs(am) - level)))
+    return t, a, (f"the UM hull's optimum has fractional switches ({am.size} merged impulses, |amplitude| off "
+                  f"+-{level:g} by up to {worst:.3g}); a UM shaper of this duration may not exist")
+
+
 def solve_min_duration(problem, ctx, blocks, *, progress=None):
     """Steps 1-4 for a convex minimum-duration problem at a concrete context; returns a :class:`ConvexOutcome`."""
     rule, zeros, curves = blocks
@@ -1130,12 +1155,17 @@ def solve_min_duration(problem, ctx, blocks, *, progress=None):
                    f"feasible in continuous frequency, optimal within the certified gap")
     order = np.argsort(t, kind="stable")
     t, a = t[order] - t[order][0], a[order]
+    not_um = None
+    if rule[0] == "unity":  # the path solves the UM hull (partial sums in [0, 1]): its answer must be UM itself
+        t, a, not_um = _as_unity(t, a, rule[1])
     res = verify(rule, zeros, curves, t, a, gap=gap)
     feasible = res <= _RES_TOL and d_lo - 1e-12 <= t.max() <= d_hi + 1e-12
     gap_rel = t.max() / bound - 1.0 if bound > 0 else math.inf
     exact_kkt = kkt_ok and prox == 0.0
-    ok = feasible and (exact_kkt or gap_rel <= CERTIFIED_GAP)
+    ok = feasible and (exact_kkt or gap_rel <= CERTIFIED_GAP) and not_um is None
     reason = ("verified" if exact_kkt else how) if feasible else f"verification failed: residual {res:.2e} ({how})"
+    if not_um is not None:
+        reason = f"not a UM shaper: {not_um} ({reason})"
     return ConvexOutcome(t, a, float(t.max()), float(bound), float(feas.D), float(st.get("kkt", math.nan)) if kkt_ok
                          else math.nan, res, exact_kkt, float(st.get("reduced_cost", math.nan)), bool(ok),
                          int(st["iterations"]), int(st.get("rounds", 0)), lp.n_lp, reason,
