@@ -123,6 +123,27 @@ def write(name, fn, args, sources):
     return path
 
 
+# ----------------------------------------------------------------------------- one program per request
+@functools.lru_cache(maxsize=64)
+def _request_jit(body, key):
+    return jax.jit(lambda *args: body(key, *args))
+
+
+def jit_per_request(body, key, *args):
+    """``body(key, *args)`` as one jitted program per (``body``, hashable ``key``), cached (docs/decisions.md D37).
+
+    For the traced paths of the design entries (a host search in ``pure_callback`` plus implicit or envelope
+    derivatives in jax.numpy): under a bare ``jax.grad`` / ``jax.jacfwd`` every primitive would otherwise compile
+    as its own program.  ``key`` carries the request's static part (a problem, durations, options); an unhashable
+    one runs ``body`` as it is (op by op, same numbers).
+    """
+    try:
+        fn = _request_jit(body, key)
+    except TypeError:
+        return body(key, *args)
+    return fn(*args)
+
+
 # ----------------------------------------------------------------------------- shape-keyed kernels
 #: Set to a dict by the build script: every concrete call of a :class:`ShapeKeyed` kernel records its key there.
 RECORDING = None

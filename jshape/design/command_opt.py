@@ -907,20 +907,14 @@ def optimize_command(duration, omega, zeta=0.0, vtol=0.05, kind="symmetric", max
 
 
 def _traced_scores(taus, omega, zeta, vtol, kind, max_segments, opts):
-    """optimize_commands' scores under tracing, as one jitted program per request (cached; an unhashable option,
-    e.g. a ``shaper``, runs the same computation op by op): under a bare ``jax.grad`` the callback and the exact
-    score would otherwise each compile primitive by primitive."""
-    try:
-        run = _traced_scores_jit(tuple(float(t) for t in taus), kind, max_segments, tuple(sorted(opts.items())))
-    except TypeError:
-        return _traced_scores_body(taus, omega, zeta, vtol, kind, max_segments, opts)
-    return run(omega, zeta, vtol)
+    """optimize_commands' scores under tracing, run as one jitted program per request (D37)."""
+    request = (tuple(float(t) for t in taus), kind, max_segments, tuple(sorted(opts.items())))
+    return _exported.jit_per_request(_traced_scores_request, request, omega, zeta, vtol)
 
 
-@functools.lru_cache(maxsize=64)
-def _traced_scores_jit(taus, kind, max_segments, opts):
-    taus, options = np.asarray(taus, float), dict(opts)
-    return jax.jit(lambda w, z, v: _traced_scores_body(taus, w, z, v, kind, max_segments, options))
+def _traced_scores_request(request, omega, zeta, vtol):
+    taus, kind, max_segments, opts = request
+    return _traced_scores_body(np.asarray(taus, float), omega, zeta, vtol, kind, max_segments, dict(opts))
 
 
 def _traced_scores_body(taus, omega, zeta, vtol, kind, max_segments, opts):

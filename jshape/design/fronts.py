@@ -58,6 +58,7 @@ from ..types import Shaper, pytree_dataclass
 from ..vibration import pole
 from .. import _kernels as K
 from ..insensitivity import band_edges
+from .. import _exported
 from .. import validation as _v
 from .certificates import (Certificate, Terms, _BandLP, _FLOAT_MARGIN, _HUMP_TOL, _contiguous_bound,
                            _linprog, _poles_np, _symmetric_bound, band_samples, certificate_value, certify_band,
@@ -715,11 +716,8 @@ def pareto_front(family, durations=None, vtol=0.05, kind="symmetric", *, zeta=0.
     if _v.is_traced(vtol) or _v.is_traced(zeta):
         kwargs = dict(counts=counts, seeds=seeds, bound=bound, key=key, n_first=n_first, n_out=n_out, n_in=n_in,
                       polish_steps=polish_steps, search=search)
-        try:
-            run = _traced_front_jit(family, tuple(float(x) for x in d), kind, tuple(sorted(kwargs.items())))
-        except TypeError:  # an unhashable option: the same computation, op by op
-            return _traced_front(family, d, vtol, kind, zeta, kwargs)
-        return run(vtol, zeta)
+        request = (family, tuple(float(x) for x in d), kind, tuple(sorted(kwargs.items())))
+        return _exported.jit_per_request(_traced_front_request, request, vtol, zeta)
     front, _ = _front_core(family, d, vtol, kind, zeta, counts, seeds, bound, on_fail, key, progress, n_first,
                            n_out, n_in, polish_steps, seed_shapers, search)
     return front
@@ -835,12 +833,10 @@ TRACE_SLOTS = 64
 _TRACE_KKT = (32, 16)
 
 
-@functools.lru_cache(maxsize=64)
-def _traced_front_jit(family, d, kind, kwargs):
-    """:func:`_traced_front` as one jitted program per front request (cached): under a bare ``jax.grad`` its
-    callback, KKT derivative and envelope terms would otherwise each compile op by op."""
-    durations, options = np.asarray(d, float), dict(kwargs)
-    return jax.jit(lambda vtol, zeta: _traced_front(family, durations, vtol, kind, zeta, options))
+def _traced_front_request(request, vtol, zeta):
+    """:func:`_traced_front` of one request (family, durations, kind, options), run as one jitted program (D37)."""
+    family, d, kind, kwargs = request
+    return _traced_front(family, np.asarray(d, float), vtol, kind, zeta, dict(kwargs))
 
 
 def _traced_front(family, d, vtol, kind, zeta, kwargs):

@@ -46,6 +46,7 @@ import numpy as np
 import optax
 
 from ..types import Shaper, pytree_dataclass
+from .. import _exported
 from .. import validation as _v
 from . import constraints as C
 
@@ -750,21 +751,14 @@ def _square_global(problem, ctx, omega, seeds, n_seeds, key, max_iter):
     return dataclasses.replace(res, note=note)
 
 
-@functools.lru_cache(maxsize=64)
-def _traced_convex(problem):
-    """The traced convex solve of ``problem`` as one jitted program (cached per problem).
-
-    Under a bare ``jax.grad`` / ``jax.jacfwd`` (no outer jit) every primitive of the callback, the custom_root
-    and its tangent solve would otherwise run as its own compiled program (386 of them for the tutorial's
-    two-mode problem: 16 s for a first gradient); inside an outer jit this nests as usual.
-    """
+def _traced_convex(problem, omega, ctx):
+    """The traced convex solve of ``problem`` (run as one jitted program per problem, D37: under a bare
+    ``jax.grad`` its callback, custom_root and tangent solve compiled 386 one-primitive programs for the
+    tutorial's two-mode problem, 16 s for a first gradient)."""
     from . import convex as X
 
-    def run(omega, ctx):
-        blocks, _ = X.convex_blocks(problem, ctx)
-        return X.traced_solve(problem, blocks, omega, ctx)
-
-    return jax.jit(run)
+    blocks, _ = X.convex_blocks(problem, ctx)
+    return X.traced_solve(problem, blocks, omega, ctx)
 
 
 def _solve_convex(problem, blocks, omega, ctx, progress):
@@ -772,11 +766,7 @@ def _solve_convex(problem, blocks, omega, ctx, progress):
 
     traced = _v.is_traced(omega) or _v.is_traced(ctx)
     if traced:
-        try:
-            run = _traced_convex(problem)
-        except TypeError:  # an unhashable user constraint: the same computation, op by op
-            return X.traced_solve(problem, blocks, omega, ctx)
-        return run(omega, ctx)
+        return _exported.jit_per_request(_traced_convex, problem, omega, ctx)
     ctx_np = jax.tree_util.tree_map(lambda a: np.asarray(a), ctx)
     out = X.solve_min_duration(problem, ctx_np, blocks, progress=progress)
     return X.to_result(problem, out, float(omega))
