@@ -403,7 +403,8 @@ def test_commands_validate_at_construction(make, name):
 
 
 def test_commands_under_transformations_are_not_validated():
-    # traced fields pass through (checks need concrete values); the transform of a valid ramp is unchanged
+    # traced fields pass through (checks need concrete values); the traced ramp's transform is the closed form
+    # (e^{lam d} - 1) / (lam d) of a unit ramp of duration d at lam = i
     ramp = lambda d: jshape.commands.Ramp(1.0, d).transform(1j)
     assert np.isfinite(jax.jit(ramp)(0.5))
-    assert np.isclose(jax.jit(ramp)(0.5), jshape.commands.Ramp(1.0, 0.5).transform(1j))
+    assert np.isclose(jax.jit(ramp)(0.5), (np.exp(0.5j) - 1) / 0.5j, rtol=1e-14, atol=0)

@@ -1102,9 +1102,9 @@ def _as_unity(t, a, level=1.0, tol=1e-9):
     tt, aa = t[keep], a[keep]
     if aa.size == 0:
         return t, a, "no impulses"
-    runs = np.concatenate([[0], np.flatnonzero(np.sign(aa[1:]) != np.sign(aa[:-1])) + 1, [aa.size]])
-    am = np.asarray([aa[i:j].sum() for i, j in zip(runs[:-1], runs[1:])])
-    tm = np.asarray([np.dot(aa[i:j], tt[i:j]) / aa[i:j].sum() for i, j in zip(runs[:-1], runs[1:])])
+    starts = np.concatenate([[0], np.flatnonzero(np.sign(aa[1:]) != np.sign(aa[:-1])) + 1])  # same-sign runs
+    am = np.add.reduceat(aa, starts)
+    tm = np.add.reduceat(aa * tt, starts) / am
     if am.size % 2 == 1 and np.all(np.abs(np.abs(am) - level) <= 1e-6 * level):
         return tm - tm[0], np.sign(am) * level, None
     worst = float(np.max(np.abs(np.abs(am) - level)))
