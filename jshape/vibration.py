@@ -31,6 +31,7 @@ import numpy as np
 
 from .types import Shaper
 from . import validation as _v
+from ._sharding import mesh as _mesh, resolve_devices
 from ._kernels import pole, vibration_at_pole as _vibration_at_pole
 
 
@@ -84,9 +85,8 @@ def _evaluate(x, w_flat, z_flat, chunk_size, n_devices):
         z_flat = jnp.concatenate([z_flat, jnp.full((pad,), z_flat[0])])
     lam = pole(w_flat, z_flat).reshape(n_chunks, per)
     if n_devices > 1:
-        mesh = jax.sharding.Mesh(np.array(jax.devices()[:n_devices]), ("d",))
         lam = jax.lax.with_sharding_constraint(
-            lam, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(None, "d"))
+            lam, jax.sharding.NamedSharding(_mesh(n_devices), jax.sharding.PartitionSpec(None, "d"))
         )
     f = jax.vmap(lambda l: _vibration_at_pole(x, l))
     out = jax.lax.map(f, lam)
@@ -119,18 +119,6 @@ def _evaluate_uniform(shaper, w0, dw, zetas, n, block, zeta_batch):
     return jax.lax.map(one, zetas, batch_size=zeta_batch)
 
 
-def _resolve_devices(shard):
-    if shard is False or shard is None:
-        return 1
-    count = jax.device_count()
-    if shard is True:
-        return count
-    n = _v.check_count("shard", shard)
-    if n > count:
-        raise ValueError(f"shard={n} is invalid: allowed range is 1..{count} (available devices)")
-    return n
-
-
 def _uniform_grid(omegas):
     """(w0, dw) when ``omegas`` is concrete, increasing and evenly spaced (to 1e-12 relative), else None."""
     if _v.is_traced(omegas):
@@ -159,7 +147,7 @@ def sensitivity_surface(x, omegas, zetas, *, chunk_size=65536, shard=False):
     _v.check_positive("omegas", omegas)
     _v.check_zeta(zetas, "zetas")
     chunk_size = _v.check_count("chunk_size", chunk_size)
-    nd = _resolve_devices(shard)
+    nd = resolve_devices(shard)
     w = jnp.atleast_1d(jnp.asarray(omegas, dtype=float))
     z = jnp.atleast_1d(jnp.asarray(zetas, dtype=float))
     if w.ndim != 1 or z.ndim != 1:

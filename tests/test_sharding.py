@@ -1,6 +1,6 @@
-"""Scaling beyond one device: solve_batch sharded over 4 forced host devices, and a batch over 2 processes with
-jax.distributed -- both bit-identical to one device in one process (subprocesses: the device count is fixed at
-JAX's start)."""
+"""Scaling beyond one device: solve_batch, optimize_commands and pareto_front's gradient search sharded over 4
+forced host devices, and a batch over 2 processes with jax.distributed -- all bit-identical to one device in one
+process (subprocesses: the device count is fixed at JAX's start)."""
 import os
 import socket
 import subprocess
@@ -26,6 +26,29 @@ print("OK")
 """
 
 
+# optimize_commands and pareto_front (gradient search) on 4 devices against the same calls on one: small
+# batches (2 durations x 3 counts x 6 starts = 36 command rows, 2 blocks of 32; 12 front rows) keep it quick.
+COMMANDS_AND_FRONTS = r"""
+import numpy as np, jax, jshape
+from jshape.design import optimize_commands, pareto_front
+assert jax.device_count() == 4
+Td = 2 * np.pi / 4.789
+kw = dict(omega=4.789, max_segments=3, seeds=6, steps=60, on_fail="ignore")
+one, four = optimize_commands([1.2 * Td, 1.6 * Td], **kw), optimize_commands([1.2 * Td, 1.6 * Td], shard=True, **kw)
+for a, b in zip(one, four):
+    assert (a.insensitivity, a.segments, a.constraint_residual) == (b.insensitivity, b.segments, b.constraint_residual)
+    assert all(np.array_equal(np.asarray(x), np.asarray(y))
+               for x, y in zip(jax.tree.leaves(a.command), jax.tree.leaves(b.command)))
+fk = dict(durations=[0.6, 1.0], bound=False, counts=(2, 3), seeds=3, n_first=40, n_out=2, n_in=20, on_fail="ignore")
+f1, f4 = pareto_front("positive", **fk), pareto_front("positive", shard=4, **fk)
+for x, y in zip((f1.insensitivity, f1.edges, f1.shapers.amplitudes, f1.shapers.times),
+                (f4.insensitivity, f4.edges, f4.shapers.amplitudes, f4.shapers.times)):
+    assert np.array_equal(np.asarray(x), np.asarray(y))
+assert np.all(np.asarray(f4.insensitivity) > 0) and all(r.insensitivity > 0 for r in four)
+print("OK")
+"""
+
+
 def _env(**extra):
     env = dict(os.environ)
     env.update(extra)
@@ -34,6 +57,12 @@ def _env(**extra):
 
 def test_solve_batch_sharded_over_four_devices_is_bit_identical():
     p = subprocess.run([sys.executable, "-c", FOUR_DEVICES], capture_output=True, text=True, timeout=600,
+                       env=_env(XLA_FLAGS="--xla_force_host_platform_device_count=4"))
+    assert p.returncode == 0 and "OK" in p.stdout, p.stderr[-3000:]
+
+
+def test_commands_and_front_search_sharded_over_four_devices_are_bit_identical():
+    p = subprocess.run([sys.executable, "-c", COMMANDS_AND_FRONTS], capture_output=True, text=True, timeout=900,
                        env=_env(XLA_FLAGS="--xla_force_host_platform_device_count=4"))
     assert p.returncode == 0 and "OK" in p.stdout, p.stderr[-3000:]
 

@@ -87,6 +87,7 @@ import optax
 
 from .. import _exported
 from .. import validation as _v
+from .._sharding import map_rows, resolve_devices
 from ..commands import Segmented, Shaped, _individual_excursions, _project_excursions
 from .. import _kernels as K
 from .._kernels import KINDS
@@ -100,6 +101,7 @@ _MAX_CROSSINGS = 64
 _MARGIN = 1e-3
 _FEAS_TOL = 1e-3
 _RAMP = 0.7  # fraction of the steps over which the penalty weight rises 1e1 -> 1e5 (then held)
+_LANES = 32  # rows per kernel call (jshape._sharding.map_rows): one program for every batch and device count
 _AGREE_TOL = 1e-3  # converged: at least two starts within this of the best exact score
 ON_FAIL = ("raise", "warn", "ignore")
 
@@ -634,13 +636,14 @@ def _flat(x, B, C, S):
 
 
 def _run_counts(taus, omega, zeta, vtol, kind, distance, cons, sh_amp, sh_time, spec, family, seeds, lr, spread,
-                seed, joint_starts, verbose):
+                seed, joint_starts, verbose, n_devices=1):
     """Optimise and score every segment count for every duration in one batch: dict of [B, C, S'] NumPy arrays.
 
     family="joint": the best ``joint_starts`` individual results per duration and count are refined in the
     joint parameterisation (warm start: same command, excursions free; the other starts are carried frozen,
     so the batch keeps its shape and the kernel is not compiled again) and appended as extra candidates.
     With a continuous-velocity request (``max_velocity_jump`` 0) the joint refinement holds L2_k = L_k.
+    The rows run in blocks of ``_LANES`` (:func:`jshape._sharding.map_rows`), spread over ``n_devices``.
     """
     t0 = time.time()
     taus = np.asarray(taus, float)
@@ -663,9 +666,11 @@ def _run_counts(taus, omega, zeta, vtol, kind, distance, cons, sh_amp, sh_time, 
 
     def call(init, gain, w, joint):
         flat = {k: jnp.asarray(_flat(v, B, C, S)) for k, v in init.items()}
-        out = _run(flat, jnp.asarray(_flat(gain, B, C, S)), masks, tau_r, *scalars, bnd_r, jnp.asarray(w), *sh,
-                   jnp.asarray(float(lr)), jnp.asarray(joint), jnp.asarray(joint and cont),
-                   jnp.asarray(kind == "symmetric"), spec=spec)
+        args = (flat, jnp.asarray(_flat(gain, B, C, S)), masks, tau_r, *scalars, bnd_r, jnp.asarray(w), *sh,
+                jnp.asarray(float(lr)), jnp.asarray(joint), jnp.asarray(joint and cont),
+                jnp.asarray(kind == "symmetric"))
+        out = map_rows(_run, n_devices, args, (True,) * 4 + (False,) * 4 + (True,) + (False,) * 7, lanes=_LANES,
+                       spec=spec)
         out = jax.tree.map(lambda a: np.asarray(a).reshape((B, C, S) + a.shape[1:]), out)
         out["score"] = out["insensitivities"][..., KINDS.index(kind)]
         out["family"] = np.full((B, C, S), "joint" if joint else "individual", dtype=object)
@@ -785,7 +790,7 @@ def _report(results, on_fail, name):
 _DEFAULTS = dict(family="individual", distance=1.0, max_velocity=None, velocity_ratio=6.0, max_acceleration=None,
                  monotone=False, max_overshoot=None, max_deflection=None, max_velocity_jump=None, shaper=None,
                  seeds=16, steps=600, n_band=32, n_time=48, window=(0.0, 2.0), lr=0.05, spread=0.7, seed=0,
-                 joint_starts=4, verbose=False)
+                 joint_starts=4, verbose=False, shard=False)
 
 
 def optimize_commands(durations, omega, zeta=0.0, vtol=0.05, kind="symmetric", max_segments=8, *,
@@ -793,12 +798,14 @@ def optimize_commands(durations, omega, zeta=0.0, vtol=0.05, kind="symmetric", m
                       max_acceleration=None, monotone=False, max_overshoot=None, max_deflection=None,
                       max_velocity_jump=None, shaper=None, seeds=16, steps=600, n_band=32, n_time=48,
                       window=(0.0, 2.0), lr=0.05, spread=0.7, seed=0, joint_starts=4, verbose=False, on_fail=None,
-                      warn=None):
+                      warn=None, shard=False):
     """:func:`optimize_command` for several ``durations`` (seconds) at once, in one batch: a list of results.
 
     Under ``jax.jit`` / ``vmap`` / ``grad`` / ``jacfwd`` in ``omega``, ``zeta`` or ``vtol`` it returns the
     scores instead (array [len(durations)], the insensitivity of kind ``kind`` of each chosen layout; see
-    :func:`optimize_command`).
+    :func:`optimize_command`).  ``shard``: False (default), True (all devices) or a device count: the rows
+    (durations x counts x starts), in blocks of 32, are spread over the devices (:func:`jshape._sharding.map_rows`,
+    dispatched at once), with results bit-identical to one device's; ignored under tracing.
     """
     on_fail = _resolve_on_fail(on_fail, warn)
     if _v.is_traced(durations):
@@ -807,7 +814,7 @@ def optimize_commands(durations, omega, zeta=0.0, vtol=0.05, kind="symmetric", m
                 max_acceleration=max_acceleration, monotone=monotone, max_overshoot=max_overshoot,
                 max_deflection=max_deflection, max_velocity_jump=max_velocity_jump, shaper=shaper, seeds=seeds,
                 steps=steps, n_band=n_band, n_time=n_time, window=window, lr=lr, spread=spread, seed=seed,
-                joint_starts=joint_starts, verbose=verbose)
+                joint_starts=joint_starts, verbose=verbose, shard=shard)
     if _v.is_traced((omega, zeta, vtol)):
         return _traced_scores(np.atleast_1d(np.asarray(durations, float)), omega, zeta, vtol, kind, max_segments,
                               opts)
@@ -816,7 +823,7 @@ def optimize_commands(durations, omega, zeta=0.0, vtol=0.05, kind="symmetric", m
 
 def _optimize(durations, omega, zeta, vtol, kind, max_segments, on_fail, name, *, family, distance, max_velocity,
               velocity_ratio, max_acceleration, monotone, max_overshoot, max_deflection, max_velocity_jump, shaper,
-              seeds, steps, n_band, n_time, window, lr, spread, seed, joint_starts, verbose):
+              seeds, steps, n_band, n_time, window, lr, spread, seed, joint_starts, verbose, shard):
     max_segments, seeds, steps, n_band, n_time, window, sh_amp, sh_time = _prepare(
         omega, zeta, vtol, kind, max_segments, family, seeds, steps, n_band, n_time, window, distance,
         max_velocity, velocity_ratio, max_acceleration, max_overshoot, max_deflection, shaper, lr, spread,
@@ -844,7 +851,7 @@ def _optimize(durations, omega, zeta, vtol, kind, max_segments, on_fail, name, *
                  window=window, n_grid=_N_GRID, deflection=max_deflection is not None)
     res = _run_counts(taus, float(omega), float(zeta), float(vtol), kind, float(distance), cons, sh_amp, sh_time,
                       spec, family, seeds, lr, spread, int(seed), _v.check_count("joint_starts", joint_starts),
-                      bool(verbose))
+                      bool(verbose), resolve_devices(shard))
     results = [_select(res, b, float(tau), float(omega), float(zeta), float(vtol), kind, float(distance),
                        sh_amp, sh_time, shaper is not None, steps, window) for b, tau in enumerate(taus)]
     return _report(results, on_fail, name)
@@ -871,7 +878,8 @@ def optimize_command(duration, omega, zeta=0.0, vtol=0.05, kind="symmetric", max
     the hybrid idea; the segments then last duration - shaper.duration),
     ``seeds``, ``steps``, ``n_band``, ``n_time``, ``window`` (the r range
     scanned, (0, 2); a band cut at its edge is flagged and warned about),
-    ``lr``, ``spread``, ``seed``, ``on_fail`` ("warn" default, "raise" a
+    ``lr``, ``spread``, ``seed``, ``shard`` (False; True or a device count
+    splits the starts over devices, same results), ``on_fail`` ("warn" default, "raise" a
     RuntimeError, "ignore"; the older ``warn=True/False`` maps to warn/ignore)
     applied when the result is not verified (:attr:`CommandResult.converged`).
     Returns a :class:`CommandResult`.  With ``duration=None`` and
@@ -924,6 +932,8 @@ def _traced_scores_body(taus, omega, zeta, vtol, kind, max_segments, opts):
     B = taus.size
     window = _v.check_window(opts["window"])
     cont = opts["max_velocity_jump"] is not None and bool(np.all(np.asarray(opts["max_velocity_jump"]) == 0.0))
+
+    opts = {**opts, "shard": False}  # the host search runs inside a callback: one device
 
     def host(w, z, v):
         rs = _optimize(taus, float(w), float(z), float(v), kind, Km, "ignore", "optimize_commands", **opts)

@@ -60,6 +60,7 @@ from .. import _kernels as K
 from ..insensitivity import band_edges
 from .. import _exported
 from .. import validation as _v
+from .._sharding import map_rows, resolve_devices
 from .certificates import (Certificate, Terms, _BandLP, _FLOAT_MARGIN, _HUMP_TOL, _contiguous_bound,
                            _linprog, _poles_np, _symmetric_bound, band_samples, certificate_value, certify_band,
                            family_minimum, insensitivity_bound, FAMILIES, KINDS)
@@ -505,11 +506,29 @@ def _random_starts(key, family, kind, counts, n_max, durations, seeds):
     return (zt, za, zc), n_act, 0.12 * d + 0.01, jnp.full(b, 0.05), d
 
 
-def _run(family, kind, zeta, vtol, starts, n_out, n_first, n_in, samples=_K_OPT, mu1=1e-3, target=0.9995):
+#: Rows per call of the front kernels (jshape._sharding.map_rows): one program for every batch and device count.
+_LANES = 16
+
+
+def _rows(fn, n_devices, n_rows, *args, **static):
+    """``fn(*args, **static)`` of a batched front kernel whose first ``n_rows`` arguments are the rows, in
+    blocks of ``_LANES`` rows spread over ``n_devices`` devices (:func:`jshape._sharding.map_rows`)."""
+    return map_rows(fn, n_devices, args, (True,) * n_rows + (False,) * (len(args) - n_rows), lanes=_LANES,
+                    **static)
+
+
+def _exact_rows(theta, n_act, D, zeta, vtol, family, kind, n_devices=1):
+    return _rows(_exact, n_devices, 3, theta, n_act, D, jnp.asarray(zeta, float), jnp.asarray(vtol, float),
+                 family=family, kind=kind)
+
+
+def _run(family, kind, zeta, vtol, starts, n_out, n_first, n_in, samples=_K_OPT, mu1=1e-3, target=0.9995,
+         n_devices=1):
     theta0, n_act, h0, mu0, d = starts
-    best, hbest, gap = _optimise(theta0, n_act, h0, mu0, jnp.full(d.shape, mu1), d, jnp.asarray(zeta, float),
-                                 jnp.asarray(vtol, float), family, kind, n_out, n_first, n_in, samples, target)
-    ins, edges = _exact(best, n_act, d, jnp.asarray(zeta, float), jnp.asarray(vtol, float), family, kind)
+    best, hbest, gap = _rows(_optimise, n_devices, 6, theta0, n_act, h0, mu0, jnp.full(d.shape, mu1), d,
+                             jnp.asarray(zeta, float), jnp.asarray(vtol, float), family=family, kind=kind,
+                             n_out=n_out, n_first=n_first, n_in=n_in, samples=samples, target=target)
+    ins, edges = _exact_rows(best, n_act, d, zeta, vtol, family, kind, n_devices)
     closed = (np.asarray(gap) <= 1e-3) & (np.asarray(hbest) > 0)
     return best, np.asarray(ins), np.asarray(edges), closed, n_act
 
@@ -518,7 +537,7 @@ def _stack_theta(thetas):
     return tuple(jnp.stack([jnp.asarray(t[i], float) for t in thetas]) for i in range(3))
 
 
-def _try_starts(rows, cand, durations, batch, family, kind, zeta, vtol, statics, keep_start=False):
+def _try_starts(rows, cand, durations, batch, family, kind, zeta, vtol, statics, keep_start=False, n_devices=1):
     """Optimise extra starts ``rows`` [(duration index, _theta_from tuple)] and keep those that beat ``cand``.
 
     Rows are padded (repeated) to the multi-start ``batch`` so the compiled kernel is reused.  With
@@ -532,10 +551,10 @@ def _try_starts(rows, cand, durations, batch, family, kind, zeta, vtol, statics,
     dd = jnp.asarray([durations[r[0]] for r in padded], dtype=float)
     h0 = jnp.asarray([0.98 * r[1][4] for r in padded])
     st = (th, n_a, h0, jnp.full(len(padded), 0.003), dd)
-    b2, ins2, _, closed2, _ = _run(family, kind, zeta, vtol, st, *statics)
+    b2, ins2, _, closed2, _ = _run(family, kind, zeta, vtol, st, *statics, n_devices=n_devices)
     options = [(b2, np.asarray(ins2), np.asarray(closed2))]
     if keep_start:
-        ins0, _ = _exact(th, n_a, dd, jnp.asarray(zeta), jnp.asarray(vtol), family, kind)
+        ins0, _ = _exact_rows(th, n_a, dd, zeta, vtol, family, kind, n_devices)
         options.append((th, np.asarray(ins0), np.ones(len(padded), bool)))
     improved = set()
     for j, (i, _) in enumerate(rows):
@@ -607,13 +626,14 @@ def _exact_one(x, zeta, vtol, kind):
 
 
 def _gradient_search(family, kind, zeta, vtol, d, counts, seeds, key, statics, seed_rows, seed_shapers, say, t0,
-                     polish_steps):
+                     polish_steps, n_devices=1):
     """The batched gradient search of issue 3 (multi-start, LP-seeded and seed-shaper starts, refinement,
-    ratchet polish) over the durations ``d``; one candidate dict per duration."""
+    ratchet polish) over the durations ``d``; one candidate dict per duration.  ``n_devices`` > 1 splits every
+    batch's rows over that many devices."""
     n_out, n_first, n_in = statics
     n_max = max(counts)
     starts = _random_starts(key, family, kind, counts, n_max, d, seeds)
-    best, ins, edges, closed, n_act = _run(family, kind, zeta, vtol, starts, *statics)
+    best, ins, edges, closed, n_act = _run(family, kind, zeta, vtol, starts, *statics, n_devices=n_devices)
     per = len(counts) * seeds
     idx = np.asarray([[k * len(d) * seeds + i * seeds + s for k in range(len(counts)) for s in range(seeds)]
                       for i in range(len(d))])
@@ -622,12 +642,14 @@ def _gradient_search(family, kind, zeta, vtol, d, counts, seeds, key, statics, s
              "closed": bool(closed[j])} for j in pick]
     say(f"[{family}/{kind}] multi-start: {len(d) * per} starts in {time.perf_counter() - t0:.1f} s")
     if seed_rows:
-        gained = _try_starts(seed_rows, cand, d, len(d) * per, family, kind, zeta, vtol, statics)
+        gained = _try_starts(seed_rows, cand, d, len(d) * per, family, kind, zeta, vtol, statics,
+                             n_devices=n_devices)
         say(f"[{family}/{kind}] {len(seed_rows)} LP-seeded starts, {gained} improved the front "
             f"({time.perf_counter() - t0:.0f} s)")
     extra = _start_rows(family, kind, seed_shapers, d, zeta, vtol, n_max)
     if extra:
-        gained = _try_starts(extra, cand, d, len(d) * per, family, kind, zeta, vtol, statics, keep_start=True)
+        gained = _try_starts(extra, cand, d, len(d) * per, family, kind, zeta, vtol, statics, keep_start=True,
+                             n_devices=n_devices)
         say(f"[{family}/{kind}] {len(extra)} seed-shaper starts, {gained} improved the front "
             f"({time.perf_counter() - t0:.0f} s)")
     # refine the winners (_K_REFINE samples, temperature 1e-6, secant target vtol (1 - 1e-6)), ratchet polish
@@ -637,7 +659,7 @@ def _gradient_search(family, kind, zeta, vtol, d, counts, seeds, key, statics, s
     h0 = jnp.asarray([max(0.5 * c["ins"], 1e-3) * 0.995 for c in cand])
     st = (th, n_a, h0, jnp.full(len(d), _MU_REFINE), dj)
     b3, ins3, _, closed3, _ = _run(family, kind, zeta, vtol, st, n_out + 3, n_first, n_in, samples=_K_REFINE,
-                                   mu1=1e-6, target=1.0 - 1e-6)
+                                   mu1=1e-6, target=1.0 - 1e-6, n_devices=n_devices)
     for i in range(len(d)):
         if ins3[i] > cand[i]["ins"]:
             cand[i] = {"theta": tuple(np.asarray(b[i]) for b in b3), "n": cand[i]["n"], "ins": float(ins3[i]),
@@ -645,8 +667,9 @@ def _gradient_search(family, kind, zeta, vtol, d, counts, seeds, key, statics, s
     say(f"[{family}/{kind}] refined ({time.perf_counter() - t0:.0f} s)")
     th = _stack_theta([c["theta"] for c in cand])
     if polish_steps:
-        th, _, _ = _polish(th, n_a, dj, zj, vj, family, kind, polish_steps)
-    ins, edges = _exact(th, n_a, dj, zj, vj, family, kind)
+        th, _, _ = _rows(_polish, n_devices, 3, th, n_a, dj, zj, vj, family=family, kind=kind,
+                         steps=polish_steps)
+    ins, edges = _exact_rows(th, n_a, dj, zj, vj, family, kind, n_devices)
     shapers = jax.vmap(lambda t, n, x: _build(family, t, n, x))(th, n_a, dj)
     amps, times = np.asarray(shapers.amplitudes), np.asarray(shapers.times)
     iters = (n_first + n_out * n_in) + (n_first + (n_out + 3) * n_in) + polish_steps
@@ -660,7 +683,7 @@ def _gradient_search(family, kind, zeta, vtol, d, counts, seeds, key, statics, s
 
 def pareto_front(family, durations=None, vtol=0.05, kind="symmetric", *, zeta=0.0, counts=None, seeds=1,
                  bound=True, on_fail="warn", key=0, progress=False, n_first=200, n_out=5, n_in=60,
-                 polish_steps=4, seed_shapers=(), search="auto"):
+                 polish_steps=4, seed_shapers=(), search="auto", shard=False):
     """Insensitivity-duration front of a shaper family, with certified upper bounds (issues 3 and 8).
 
     For each duration D (in damped periods T_d; default 0.30, 0.35, ..., 2.50)
@@ -705,6 +728,12 @@ def pareto_front(family, durations=None, vtol=0.05, kind="symmetric", *, zeta=0.
         "warn" (default), "raise" or "ignore" when a point did not converge or
         is not certified within 1 % of its bound.
 
+    ``shard``
+        False (default), True (all devices) or a device count: the gradient search's batches (durations x
+        counts x starts) are split over the devices, with results bit-identical to one device's
+        (:func:`jshape._sharding.map_rows`); the band LPs run on the host, one duration after another.
+        Ignored under tracing.
+
     Returns a :class:`Front`.  For UM shapers the bound is that of the convex
     hull of all UM shapers (partial sums in [0, 1], any number of impulses),
     a valid bound for every UM shaper.
@@ -719,12 +748,12 @@ def pareto_front(family, durations=None, vtol=0.05, kind="symmetric", *, zeta=0.
         request = (family, tuple(float(x) for x in d), kind, tuple(sorted(kwargs.items())))
         return _exported.jit_per_request(_traced_front_request, request, vtol, zeta)
     front, _ = _front_core(family, d, vtol, kind, zeta, counts, seeds, bound, on_fail, key, progress, n_first,
-                           n_out, n_in, polish_steps, seed_shapers, search)
+                           n_out, n_in, polish_steps, seed_shapers, search, resolve_devices(shard))
     return front
 
 
 def _front_core(family, d, vtol, kind, zeta, counts, seeds, bound, on_fail, key, progress, n_first, n_out, n_in,
-                polish_steps, seed_shapers, search):
+                polish_steps, seed_shapers, search, n_devices=1):
     """The concrete front search of :func:`pareto_front`; returns (front, the chosen candidate per duration)."""
     if search == "lp" and not bound:
         raise ValueError("search='lp' is invalid with bound=False: the LP search needs the band LP (SciPy)")
@@ -778,7 +807,7 @@ def _front_core(family, d, vtol, kind, zeta, counts, seeds, bound, on_fail, key,
     if need:
         local_rows = [(k, th) for k, i in enumerate(need) for th in seed_rows.get(i, [])]
         grad = _gradient_search(family, kind, zeta, vtol, d[need], counts, seeds, key, statics, local_rows,
-                                seed_shapers, say, t0, polish_steps)
+                                seed_shapers, say, t0, polish_steps, n_devices)
         for k, i in enumerate(need):
             if best[i] is None or grad[k]["ins"] > best[i]["ins"]:
                 best[i] = grad[k]

@@ -97,6 +97,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import validation as _v
+from .._sharding import mesh as _mesh, resolve_devices
 from ..types import Shaper
 from . import constraints as C
 from . import padded as P
@@ -443,7 +444,7 @@ def _decisions(fam, res):
 def _sharded_kernel(n_devices):
     """The 16-lane kernel on each of ``n_devices`` devices at once (``jax.shard_map`` over a 1-d mesh): every
     device runs the same 16-lane program on its own lanes, so results do not depend on the device count."""
-    mesh = jax.sharding.Mesh(np.asarray(jax.devices()[:n_devices]), ("d",))
+    mesh = _mesh(n_devices)
     lanes = jax.sharding.PartitionSpec("d")
 
     def run(spec, *args):
@@ -911,9 +912,7 @@ def solve_batch(name, omega, zetas, vtols=0.05, *, steps=None, on_fail="raise", 
         xa, ita, nva = np.zeros((P.sizes(P.tier_of(fam))[3],)), 0, 1
     else:
         xa, ita, nva = anchor(fam)
-    from ..vibration import _resolve_devices
-
-    nd = _resolve_devices(shard) if concrete else 1
+    nd = resolve_devices(shard) if concrete else 1
     res = None
     if nd == 1 and ladder and concrete and steps is None and n >= _LADDER_MIN and np.unique(np.asarray(v)).size == 1:
         res, reached = _ladder(fam, om, z, v, xa, ita, nva)

@@ -1,0 +1,68 @@
+"""Rows of a batch over several devices, with JAX's own machinery (issue 9, item 7; docs/decisions.md D19).
+
+Every batched design kernel of jshape is a ``vmap`` over independent rows (solve lanes, command starts, front
+starts).  :func:`map_rows` runs such a kernel in fixed blocks of rows spread over the first ``n_devices``
+devices; :func:`mesh`
+is the 1-d mesh that the ``jax.shard_map`` / ``NamedSharding`` paths (solve_batch, sensitivity_surface) use.
+Sharded batches equal the one-device batch bit for bit (tests/test_sharding.py, 4 forced host devices).
+"""
+from __future__ import annotations
+
+import functools
+
+import jax
+import numpy as np
+
+from . import validation as _v
+
+
+def resolve_devices(shard):
+    """Device count of a ``shard`` argument: False/None -> 1, True -> all devices, an int -> that many."""
+    if shard is False or shard is None:
+        return 1
+    count = jax.device_count()
+    if shard is True:
+        return count
+    n = _v.check_count("shard", shard)
+    if n > count:
+        raise ValueError(f"shard={n} is invalid: allowed range is 1..{count} (available devices)")
+    return n
+
+
+@functools.lru_cache(maxsize=None)
+def mesh(n_devices):
+    """The 1-d mesh (axis "d") of the first ``n_devices`` devices."""
+    return jax.sharding.Mesh(np.asarray(jax.devices()[:n_devices]), ("d",))
+
+
+def map_rows(fn, n_devices, args, row_mask, *, lanes, **static):
+    """``fn(*args, **static)`` of a row kernel, run in blocks of ``lanes`` rows, block b on device b mod
+    ``n_devices``.
+
+    ``fn`` is the batch's own jitted kernel, a vmap over independent rows returning arrays [N, ...]; the row
+    arguments (``row_mask[i]`` true) are pytrees of arrays [N, ...], padded (the last row repeated) to a
+    multiple of ``lanes`` and cut into blocks; the other arguments go to every device.  Every block is the
+    same ``lanes``-row program, whatever N and the device count, so the answer is bit-identical on any number
+    of devices (XLA's code for a row depends on the batch's shape, and ``jax.shard_map`` of the whole batch
+    differs from one device in the last bits, which a long optimisation amplifies: docs/decisions.md D41),
+    and one compiled program serves every batch size.  JAX dispatches asynchronously, so the devices run at
+    once.  Returns the outputs as NumPy arrays [N, ...].
+    """
+    row_mask = tuple(bool(r) for r in row_mask)
+    leaves = [x for a, r in zip(args, row_mask) if r for x in jax.tree.leaves(a)]
+    n = int(np.shape(leaves[0])[0])
+    m = -(-n // lanes) * lanes
+
+    def pad(a):
+        a = np.asarray(a)
+        return a if m == n else np.concatenate([a, np.repeat(a[-1:], m - n, axis=0)])
+
+    args = tuple(jax.tree.map(pad, a) if r else a for a, r in zip(args, row_mask))
+    devices = jax.devices()[:n_devices]
+    outs = []
+    for b, i in enumerate(range(0, m, lanes)):
+        block = tuple(jax.tree.map(lambda a: a[i:i + lanes], a) if r else a for a, r in zip(args, row_mask))
+        if n_devices > 1:
+            block = jax.device_put(block, devices[b % n_devices])
+        outs.append(fn(*block, **static))  # asynchronous: the devices run at once
+    return jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a])[:n], *outs)
