@@ -91,3 +91,16 @@ def test_batch_across_two_processes_with_jax_distributed(tmp_path):
     ref = np.concatenate([np.asarray(whole.times), np.asarray(whole.amplitudes)], 1)
     for pid in range(2):
         np.testing.assert_array_equal(gathered[pid], ref[pid::2])
+
+
+def test_shard_beyond_the_device_count_is_a_clear_error():
+    import jax
+    import pytest
+    import jshape  # noqa: F401
+    from jshape.design import optimize_commands, pareto_front
+
+    n = jax.device_count() + 1
+    with pytest.raises(ValueError, match=f"shard={n} is invalid: allowed range is 1..{n - 1}"):
+        optimize_commands([1.0], omega=6.0, max_segments=2, shard=n)
+    with pytest.raises(ValueError, match=f"shard={n} is invalid"):
+        pareto_front("positive", [1.0], bound=False, shard=n)
