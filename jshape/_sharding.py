@@ -1,9 +1,8 @@
-"""Rows of a batch over several devices, with JAX's own machinery (issue 9, item 7; docs/decisions.md D19).
+"""Rows of a batch over several devices, with JAX's own machinery (issue 9, item 7; docs/decisions.md D19, D55).
 
 Every batched design kernel of jshape is a ``vmap`` over independent rows (solve lanes, command starts, front
 starts).  :func:`map_rows` runs such a kernel in fixed blocks of rows spread over the first ``n_devices``
-devices; :func:`mesh`
-is the 1-d mesh that the ``jax.shard_map`` / ``NamedSharding`` paths (solve_batch, sensitivity_surface) use.
+devices; :func:`mesh` is the 1-d mesh that the ``jax.shard_map`` / ``NamedSharding`` paths (solve_batch, sensitivity_surface) use.
 Sharded batches equal the one-device batch bit for bit (tests/test_sharding.py, 4 forced host devices).
 """
 from __future__ import annotations
@@ -44,7 +43,7 @@ def map_rows(fn, n_devices, args, row_mask, *, lanes, **static):
     multiple of ``lanes`` and cut into blocks; the other arguments go to every device.  Every block is the
     same ``lanes``-row program, whatever N and the device count, so the answer is bit-identical on any number
     of devices (XLA's code for a row depends on the batch's shape, and ``jax.shard_map`` of the whole batch
-    differs from one device in the last bits, which a long optimisation amplifies: docs/decisions.md D41),
+    differs from one device in the last bits, which a long optimisation amplifies: docs/decisions.md D55),
     and one compiled program serves every batch size.  JAX dispatches asynchronously, so the devices run at
     once.  Returns the outputs as NumPy arrays [N, ...].
     """
