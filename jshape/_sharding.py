@@ -40,7 +40,8 @@ def map_rows(fn, n_devices, args, row_mask, *, lanes, **static):
 
     ``fn`` is the batch's own jitted kernel, a vmap over independent rows returning arrays [N, ...]; the row
     arguments (``row_mask[i]`` true) are pytrees of arrays [N, ...], padded (the last row repeated) to a
-    multiple of ``lanes`` and cut into blocks; the other arguments go to every device.  Every block is the
+    multiple of ``lanes`` and cut into blocks; the other arguments go to every device.  A batch of at most
+    ``lanes`` rows is one block and runs unpadded on the first device (the same on any device count).  Every block is the
     same ``lanes``-row program, whatever N and the device count, so the answer is bit-identical on any number
     of devices (XLA's code for a row depends on the batch's shape, and ``jax.shard_map`` of the whole batch
     differs from one device in the last bits, which a long optimisation amplifies: docs/decisions.md D55),
@@ -50,6 +51,8 @@ def map_rows(fn, n_devices, args, row_mask, *, lanes, **static):
     row_mask = tuple(bool(r) for r in row_mask)
     leaves = [x for a, r in zip(args, row_mask) if r for x in jax.tree.leaves(a)]
     n = int(np.shape(leaves[0])[0])
+    if n <= lanes:  # one block, on one device whatever n_devices: no padding to compute (a 1-row batch stays 1 row)
+        return jax.tree.map(np.asarray, fn(*args, **static))
     m = -(-n // lanes) * lanes
 
     def pad(a):

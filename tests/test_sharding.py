@@ -27,7 +27,8 @@ print("OK")
 
 
 # optimize_commands and pareto_front (gradient search) on 4 devices against the same calls on one: small
-# batches (2 durations x 3 counts x 6 starts = 36 command rows, 2 blocks of 32; 12 front rows) keep it quick.
+# batches keep it quick but span more than one block: 2 durations x 3 counts x 6 starts = 36 command rows (blocks of
+# 32), 2 durations x 2 counts x 5 starts = 20 front rows (blocks of 16).
 COMMANDS_AND_FRONTS = r"""
 import numpy as np, jax, jshape
 from jshape.design import optimize_commands, pareto_front
@@ -39,7 +40,7 @@ for a, b in zip(one, four):
     assert (a.insensitivity, a.segments, a.constraint_residual) == (b.insensitivity, b.segments, b.constraint_residual)
     assert all(np.array_equal(np.asarray(x), np.asarray(y))
                for x, y in zip(jax.tree.leaves(a.command), jax.tree.leaves(b.command)))
-fk = dict(durations=[0.6, 1.0], bound=False, counts=(2, 3), seeds=3, n_first=40, n_out=2, n_in=20, on_fail="ignore")
+fk = dict(durations=[0.6, 1.0], bound=False, counts=(2, 3), seeds=5, n_first=40, n_out=2, n_in=20, on_fail="ignore")
 f1, f4 = pareto_front("positive", **fk), pareto_front("positive", shard=4, **fk)
 for x, y in zip((f1.insensitivity, f1.edges, f1.shapers.amplitudes, f1.shapers.times),
                 (f4.insensitivity, f4.edges, f4.shapers.amplitudes, f4.shapers.times)):

@@ -650,7 +650,8 @@ def _run_counts(taus, omega, zeta, vtol, kind, distance, cons, sh_amp, sh_time, 
     B, C, S, Km = taus.shape[0], spec.segments, seeds, spec.segments
     bounds, weights = _bounds_for(taus, distance, *cons)
     cont = family == "joint" and cons[-1] is not None and bool(np.all(np.asarray(cons[-1], float) == 0.0))
-    rows = lambda x: jnp.asarray(_flat(np.broadcast_to(x, (B, C, S) + np.shape(x)[3:]), B, C, S))  # noqa: E731
+    # row arguments stay NumPy: map_rows slices them into blocks on the host (no device round trip)
+    rows = lambda x: np.ascontiguousarray(_flat(np.broadcast_to(x, (B, C, S) + np.shape(x)[3:]), B, C, S))  # noqa: E731
     masks = rows(_masks(C)[None, :, None, :])
     tau_r = rows(taus[:, None, None])
     bnd_r = {k: rows(v[:, None, None]) for k, v in bounds.items()}
@@ -665,8 +666,8 @@ def _run_counts(taus, omega, zeta, vtol, kind, distance, cons, sh_amp, sh_time, 
         w_ind[5] = 0.0  # individual segments cannot be continuous: the joint refinement imposes it exactly
 
     def call(init, gain, w, joint):
-        flat = {k: jnp.asarray(_flat(v, B, C, S)) for k, v in init.items()}
-        args = (flat, jnp.asarray(_flat(gain, B, C, S)), masks, tau_r, *scalars, bnd_r, jnp.asarray(w), *sh,
+        flat = {k: _flat(v, B, C, S) for k, v in init.items()}
+        args = (flat, _flat(gain, B, C, S), masks, tau_r, *scalars, bnd_r, jnp.asarray(w), *sh,
                 jnp.asarray(float(lr)), jnp.asarray(joint), jnp.asarray(joint and cont),
                 jnp.asarray(kind == "symmetric"))
         out = map_rows(_run, n_devices, args, (True,) * 4 + (False,) * 4 + (True,) + (False,) * 7, lanes=_LANES,
