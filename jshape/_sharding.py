@@ -46,7 +46,9 @@ def map_rows(fn, n_devices, args, row_mask, *, lanes, **static):
     of devices (XLA's code for a row depends on the batch's shape, and ``jax.shard_map`` of the whole batch
     differs from one device in the last bits, which a long optimisation amplifies: docs/decisions.md D55),
     and one compiled program serves every batch size.  JAX dispatches asynchronously, so the devices run at
-    once.  Returns the outputs as NumPy arrays [N, ...].
+    once.  The first device's blocks are passed uncommitted (JAX's default device), so they reuse the executable
+    of a one-device call, in memory and in the persistent cache, whose key on the CPU includes the device
+    assignment: only the other devices compile anew.  Returns the outputs as NumPy arrays [N, ...].
     """
     row_mask = tuple(bool(r) for r in row_mask)
     leaves = [x for a, r in zip(args, row_mask) if r for x in jax.tree.leaves(a)]
@@ -64,7 +66,7 @@ def map_rows(fn, n_devices, args, row_mask, *, lanes, **static):
     outs = []
     for b, i in enumerate(range(0, m, lanes)):
         block = tuple(jax.tree.map(lambda a: a[i:i + lanes], a) if r else a for a, r in zip(args, row_mask))
-        if n_devices > 1:
+        if b % n_devices:  # the first device's blocks stay uncommitted: the very program a one-device call runs
             block = jax.device_put(block, devices[b % n_devices])
         outs.append(fn(*block, **static))  # asynchronous: the devices run at once
     return jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a])[:n], *outs)

@@ -26,16 +26,17 @@ print("OK")
 """
 
 
-# optimize_commands and pareto_front (gradient search) on 4 devices against the same calls on one: small
-# batches keep it quick but span more than one block: 2 durations x 3 counts x 6 starts = 36 command rows (blocks of
-# 32), 2 durations x 2 counts x 5 starts = 20 front rows (blocks of 16).
+# optimize_commands and pareto_front (gradient search) on 4 devices against the same calls on one.  Each batch spans
+# two blocks: 1 duration x 4 counts x 16 starts = 64 command rows (blocks of 32) -- the call of the latency benchmark
+# and tests/test_exported.py, so the one-device half loads its shipped export and the suite's shared compilation
+# cache, and only the second device compiles -- and 2 durations x 2 counts x 5 starts = 20 front rows (blocks of 16).
 COMMANDS_AND_FRONTS = r"""
 import numpy as np, jax, jshape
 from jshape.design import optimize_commands, pareto_front
 assert jax.device_count() == 4
 Td = 2 * np.pi / 4.789
-kw = dict(omega=4.789, max_segments=3, seeds=6, steps=60, on_fail="ignore")
-one, four = optimize_commands([1.2 * Td, 1.6 * Td], **kw), optimize_commands([1.2 * Td, 1.6 * Td], shard=True, **kw)
+kw = dict(omega=4.789, max_segments=4, on_fail="ignore")
+one, four = optimize_commands([1.5 * Td], **kw), optimize_commands([1.5 * Td], shard=True, **kw)
 for a, b in zip(one, four):
     assert (a.insensitivity, a.segments, a.constraint_residual) == (b.insensitivity, b.segments, b.constraint_residual)
     assert all(np.array_equal(np.asarray(x), np.asarray(y))

@@ -36,6 +36,7 @@ import time
 import numpy as np
 
 from .. import validation as _v
+from . import _lp
 
 __all__ = ["Certificate", "Terms", "family_minimum", "certificate_value", "certify_band", "insensitivity_bound",
            "band_samples", "FAMILIES", "KINDS"]
@@ -229,14 +230,9 @@ def family_minimum(rule, terms, *, cells=1024, refine=64):
 
 # ============================================================================ the band LP
 def _linprog():
-    try:
-        from scipy.optimize import linprog
-    except ImportError as exc:  # pragma: no cover - exercised only without scipy
-        raise ImportError(
-            "certified bounds need scipy (HiGHS LP): pip install 'jshape[bound]' or scipy>=1.10; "
-            "pass bound=False to pareto_front to skip them"
-        ) from exc
-    return linprog
+    """jshape's HiGHS LP call (:func:`jshape.design._lp.linprog`); an ImportError naming SciPy when it is missing."""
+    _lp._scipy_linprog()
+    return _lp.linprog
 
 
 def band_samples(lo, hi, count):
@@ -312,8 +308,7 @@ class _BandLP:
             ka, rot = np.asarray(ks), np.exp(-1j * np.asarray(th))
             a_ub = np.hstack([(rot[:, None] * F[ka]).real, -np.ones((ka.size, 1))])
             t0 = time.perf_counter()
-            res = linprog(cost, A_ub=a_ub, b_ub=-(rot * g[ka]).real, A_eq=a_eq, b_eq=b_eq,
-                          bounds=bounds, method="highs-ds", options={"presolve": False})
+            res = linprog(cost, a_ub, -(rot * g[ka]).real, a_eq, b_eq, bounds, "highs-ds", {"presolve": False})
             self.lp_time += time.perf_counter() - t0
             self.n_lp += 1
             if res.status != 0:  # pragma: no cover - HiGHS does not fail on these bounded LPs
@@ -321,7 +316,7 @@ class _BandLP:
             x, tv = res.x[:-1], float(res.fun)
             P = F @ x + g
             bad = np.nonzero(np.abs(P) > tv * (1.0 + 1e-3) + 1e-12)[0]
-            y = -res.ineqlin.marginals
+            y = -res.ineq_marginals
             solved_ks, solved_th = ka, np.asarray(th)
             if bad.size == 0:
                 break

@@ -211,38 +211,31 @@ class _DurationLP:
         base = 2 * np.pi * np.arange(8) / 8 + np.pi / 8
         cost = np.zeros(nv + 1)
         cost[-1] = 1.0
+        nz = F_z.shape[0]
         for _ in range(rounds):
-            rows_F, rows_g, rows_b, meta = [], [], [], []
-            for i in range(F_z.shape[0]):
-                for th in zdir:
-                    rot = np.exp(-1j * th)
-                    rows_F.append((rot * F_z[i]).real)
-                    rows_g.append((rot * g_z[i]).real)
-                    rows_b.append(0.0)
-                    meta.append(("z", i, th))
-            for k in range(F_c.shape[0]):
-                for th in list(base) + self.dirs[k][-4:]:
-                    rot = np.exp(-1j * th)
-                    rows_F.append((rot * F_c[k]).real)
-                    rows_g.append((rot * g_c[k]).real)
-                    rows_b.append(self.margin * self.curve_b[k])
-                    meta.append(("c", k, th))
-            A = np.asarray(rows_F)
+            # rows in the order (zero row i, direction) then (curve k, direction): index arrays, one product
+            z_i, z_th = np.repeat(np.arange(nz), zdir.size), np.tile(zdir, nz)
+            c_dirs = [np.concatenate([base, self.dirs[k][-4:]]) for k in range(F_c.shape[0])]
+            c_k = np.repeat(np.arange(F_c.shape[0]), [d.size for d in c_dirs]).astype(int)
+            c_th = np.concatenate(c_dirs) if c_dirs else np.zeros(0)
+            rot_z, rot_c = np.exp(-1j * z_th), np.exp(-1j * c_th)
+            A = np.concatenate([(rot_z[:, None] * F_z[z_i]).real, (rot_c[:, None] * F_c[c_k]).real])
+            rows_g = np.concatenate([(rot_z * g_z[z_i]).real, (rot_c * g_c[c_k]).real])
+            rows_b = np.concatenate([np.zeros(z_i.size), self.margin * self.curve_b[c_k]])
             a_ub = np.hstack([A, -np.ones((A.shape[0], 1))])
-            b_ub = np.asarray(rows_b) - np.asarray(rows_g)
+            b_ub = rows_b - rows_g
             res = None
             for method, opts in (("highs-ds", {"presolve": False, "primal_feasibility_tolerance": 1e-10,
                                                 "dual_feasibility_tolerance": 1e-10}),
                                  ("highs-ds", {}), ("highs-ipm", {})):
-                res = linprog(cost, A_ub=a_ub, b_ub=b_ub, A_eq=a_eq, b_eq=b_eq, bounds=bounds, method=method,
-                              options=opts)
+                res = linprog(cost, a_ub, b_ub, a_eq, b_eq, bounds, method, opts)
                 self.n_lp += 1
                 if res.status == 0:
                     break
             if res.status != 0:  # pragma: no cover - the phase-1 LP is always feasible and bounded
                 raise RuntimeError(f"duration LP failed: {res.message}")
             x, tau = res.x[:-1], float(res.fun)
-            y = np.clip(-res.ineqlin.marginals, 0.0, None)
+            y = np.clip(-res.ineq_marginals, 0.0, None)
             zc = F_c @ x + g_c
             lim = self.margin * self.curve_b + tau + 1e-12 + self.exchange_tol * self.curve_b
             bad = np.nonzero(np.abs(zc) > lim)[0]
@@ -252,14 +245,12 @@ class _DurationLP:
                 self.dirs[k].append(float(np.angle(zc[k])))
         amps = x if positive else np.diff(np.concatenate([[0.0], x, [1.0]]))
         # the dual combination of the vibration rows: psi(t) = Re sum_r w_r c_r(t)
-        w, mu, k, offset = [], [], [], 0.0
-        for (kind, i, th), yi, b in zip(meta, y, rows_b):
-            if yi <= 0:
-                continue
-            w.append(yi * np.exp(-1j * th))
-            mu.append(self.zero_mu[i] if kind == "z" else self.curve_mu[i])
-            k.append(self.zero_k[i] if kind == "z" else 0)
-            offset += yi * b
+        on = y > 0
+        th = np.concatenate([z_th, c_th])[on]
+        w = y[on] * np.exp(-1j * th)
+        mu = np.concatenate([self.zero_mu[z_i], self.curve_mu[c_k]])[on]
+        k = np.concatenate([self.zero_k[z_i], np.zeros(c_k.size, int)])[on]
+        offset = float(np.cumsum(np.concatenate([[0.0], y[on] * rows_b[on]]))[-1])  # in row order, as before
         terms = Terms(np.asarray(w, complex), np.asarray(mu, complex), np.asarray(k, int), float(D))
         return _LPSolution(float(D), tau, t, amps, terms, float(offset)), x
 
