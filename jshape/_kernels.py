@@ -19,6 +19,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .types import Shaper
 
@@ -202,9 +203,42 @@ def all_kinds_value(x, omega, zeta, vtol, spec):
 
 
 @functools.partial(jax.jit, static_argnames=("spec",))
-def all_kinds(x, omega, zeta, vtol, spec):
-    """Jitted :func:`all_kinds_value`."""
+def _all_kinds(x, omega, zeta, vtol, spec):
     return all_kinds_value(x, omega, zeta, vtol, spec)
+
+
+#: Impulse counts a concrete shaper is padded to before the every-kind scan (then multiples of 64).
+IMPULSE_BUCKETS = (4, 8, 16, 32, 64)
+
+
+def bucketed(x):
+    """A concrete one-move :class:`Shaper` padded with zero impulses to the next of :data:`IMPULSE_BUCKETS`.
+
+    The padding impulses sit at the shaper's first time with amplitude 0, so P(lam) gains exact zeros and the
+    largest time (eq. 2.9's normalisation) and the amplitude sum are unchanged: eq. 2.6 is the same sum, only
+    XLA may add it in another order (over the catalog, insensitivities and edges moved by at most 3.5e-16;
+    tests/test_insensitivity.py).  One compiled scan then serves every impulse count of a bucket (a ZV, ZVD and
+    ZVDD share one; before, each count compiled its own, ~2 s cold).  Anything else -- traced values, batches,
+    commands -- is returned as it is (padding is for concrete evaluations only: a gradient through max(times)
+    would split at the tie of a one-impulse shaper).
+    """
+    if type(x) is not Shaper or isinstance(x.times, jax.core.Tracer) or isinstance(x.amplitudes, jax.core.Tracer):
+        return x
+    t, a = np.asarray(x.times), np.asarray(x.amplitudes)
+    if t.ndim != 1:
+        return x
+    n = t.size
+    m = next((b for b in IMPULSE_BUCKETS if n <= b), -(-n // 64) * 64)
+    if m == n:
+        return x
+    pad = m - n
+    return Shaper(jnp.asarray(np.concatenate([a, np.zeros(pad)])),
+                  jnp.asarray(np.concatenate([t, np.full(pad, t.min())])))
+
+
+def all_kinds(x, omega, zeta, vtol, spec):
+    """Jitted :func:`all_kinds_value`; a concrete shaper is padded first (:func:`bucketed`)."""
+    return _all_kinds(bucketed(x), omega, zeta, vtol, spec)
 
 
 @functools.partial(jax.jit, static_argnames=("spec",))

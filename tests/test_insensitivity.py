@@ -70,6 +70,33 @@ def test_edges_and_kinds_against_brentq(name, zeta):
     np.testing.assert_allclose(got, np.asarray(bands), atol=1e-12)
 
 
+def test_impulse_counts_of_a_bucket_share_one_compiled_scan_and_keep_their_values():
+    """A concrete shaper is padded with zero impulses to 4, 8, 16, ... before the every-kind scan
+    (jshape._kernels.bucketed): ZV, ZVD and ZVDD (2, 3, 4 impulses) compile one program, and their insensitivities
+    still match the closed form of test_zv_family_closed_form (undamped ZV^(k)) and the unpadded kernel."""
+    from jshape import _kernels as K
+    from jshape.insensitivity import _spec
+
+    spec = _spec("contiguous", (0.0, 2.0), 8003, 1e-6, 64)  # a grid no other test uses: a fresh jit cache entry
+    args = (jnp.asarray(2.5), jnp.asarray(0.0), jnp.asarray(0.05))
+    before = K._all_kinds._cache_size()
+    for order in (0, 1, 2):
+        sh = S.zv_derivative(2.5, 0.0, order)
+        padded = K.bucketed(sh)
+        assert padded.n == 4 and float(padded.duration) == float(sh.duration)
+        out = K.all_kinds(sh, *args, spec)
+        expect = 4 / math.pi * math.asin(0.05 ** (1 / (order + 1)))
+        assert float(out["contiguous"]) == pytest.approx(expect, abs=1e-10)
+        ref = K._all_kinds(sh, *args, spec)  # the unpadded program (one more compilation per count)
+        for k in ("contiguous", "symmetric", "total", "lo", "hi"):
+            assert abs(float(out[k]) - float(ref[k])) <= 4e-16
+    # one program for the bucket (ZVDD is already 4 impulses: its unpadded reference is that program) plus the
+    # unpadded 2- and 3-impulse references
+    assert K._all_kinds._cache_size() - before == 1 + 2
+    # traced shapers are never padded (a gradient through max(times) would split at a tie)
+    assert jax.jit(lambda t: K.bucketed(jshape.Shaper(jnp.ones(2) / 2, t)).n)(jnp.array([0.0, 1.0])) == 2
+
+
 def test_total_kind_on_a_split_band():
     # M-CPRVPR3 at 1.5 Td: three separate sub-bands below 5 % in [0, 2] (the Table 4.3 row E9 discusses)
     cmd = C.mcprvpr(1.0, 1.5 * 2 * np.pi, 1.0, 0.0, 3)
