@@ -236,9 +236,15 @@ def bucketed(x):
                   jnp.asarray(np.concatenate([t, np.full(pad, t.min())])))
 
 
+def _strong(v):
+    """A concrete scalar as a strongly typed float64 array (weak-typed Python floats would compile a second
+    program for the same shapes)."""
+    return v if isinstance(v, jax.core.Tracer) else jnp.asarray(v, dtype=float)
+
+
 def all_kinds(x, omega, zeta, vtol, spec):
     """Jitted :func:`all_kinds_value`; a concrete shaper is padded first (:func:`bucketed`)."""
-    return _all_kinds(bucketed(x), omega, zeta, vtol, spec)
+    return _all_kinds(bucketed(x), _strong(omega), _strong(zeta), _strong(vtol), spec)
 
 
 @functools.partial(jax.jit, static_argnames=("spec",))

@@ -8,12 +8,19 @@ range.  For exact solutions at any zeta and vtol use :mod:`jshape.design`.
 Periods: ``T_d = 2*pi/(omega*sqrt(1-zeta^2))`` (damped period, eq. 2.11) for
 the closed forms and eq. 2.17; the tables 2.1-2.4 state ``T_d = 2*pi/omega``
 (the undamped period) and are evaluated as printed; see ``docs/errata.md``.
+
+Concrete arguments are evaluated in NumPy and the shaper is handed over as JAX arrays: a closed form is a few
+microseconds of host arithmetic, where the same expressions in eager ``jax.numpy`` compiled one small XLA program
+per operation and shape (about a dozen per constructor, 10-40 ms each in a fresh process; docs/decisions.md
+D57).  Under ``jit``/``vmap``/``grad`` (traced arguments) the same code runs in ``jax.numpy``.
 """
 from __future__ import annotations
 
 import math
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .types import Shaper
 from . import validation as _v
@@ -22,24 +29,37 @@ from . import validation as _v
 _NO_VTOL = object()
 
 
+def _ns(*values):
+    """The array namespace of a computation: jax.numpy if any value is traced, NumPy otherwise (module doc)."""
+    return jnp if any(isinstance(v, jax.core.Tracer) for v in values) else np
+
+
 def _checked(omega, zeta, vtol=_NO_VTOL):
     _v.check_positive("omega", omega)
     _v.check_zeta(zeta)
     if vtol is not _NO_VTOL:
         _v.check_vtol(vtol)
-    omega = jnp.asarray(omega, dtype=float)
-    zeta = jnp.asarray(zeta, dtype=float)
-    return omega, zeta
+    xp = _ns(omega, zeta, None if vtol is _NO_VTOL else vtol)
+    return xp.asarray(omega, dtype=float), xp.asarray(zeta, dtype=float), xp
+
+
+def _shaper(amps, times):
+    """The Shaper of NumPy (concrete) or traced arrays, as JAX arrays (a transfer, no compilation)."""
+    return Shaper(jnp.asarray(amps), jnp.asarray(times))
+
+
+def _damped_period(omega, zeta, xp):
+    return 2.0 * xp.pi / (omega * xp.sqrt(1.0 - zeta**2))
 
 
 def damped_period(omega, zeta=0.0):
     """T_d = 2 pi / (omega sqrt(1 - zeta^2)) (eq. 2.11)."""
-    return 2.0 * jnp.pi / (omega * jnp.sqrt(1.0 - zeta**2))
+    return _damped_period(omega, zeta, jnp)
 
 
-def _K(zeta):
+def _K(zeta, xp):
     """K = exp(-zeta pi / sqrt(1 - zeta^2)) (eq. 2.11)."""
-    return jnp.exp(-zeta * jnp.pi / jnp.sqrt(1.0 - zeta**2))
+    return xp.exp(-zeta * xp.pi / xp.sqrt(1.0 - zeta**2))
 
 
 # --------------------------------------------------------------------- ZV family
@@ -51,14 +71,14 @@ def zv_derivative(omega, zeta=0.0, order=0):
     n = order + 1.  Exact for every zeta in [0, 1).
     """
     order = _v.check_count("order", order, minimum=0)
-    omega, zeta = _checked(omega, zeta)
+    omega, zeta, xp = _checked(omega, zeta)
     n = order + 1
-    K = _K(zeta)
-    k = jnp.arange(n + 1, dtype=float)
-    binom = jnp.asarray([math.comb(n, i) for i in range(n + 1)], dtype=float)
+    K = _K(zeta, xp)
+    k = xp.arange(n + 1, dtype=float)
+    binom = xp.asarray([math.comb(n, i) for i in range(n + 1)], dtype=float)
     amps = binom * K[..., None] ** k / (1.0 + K[..., None]) ** n
-    times = k * damped_period(omega, zeta)[..., None] / 2.0
-    return Shaper(amps, times)
+    times = k * _damped_period(omega, zeta, xp)[..., None] / 2.0
+    return _shaper(amps, times)
 
 
 def zv(omega, zeta=0.0):
@@ -89,13 +109,13 @@ def mis_zv(omega, zeta=0.0, n=3):
     times i T_d / N, i = 0..N-1.  Exact zero vibration for every zeta.
     """
     n = _v.check_count("n", n, minimum=2)
-    omega, zeta = _checked(omega, zeta)
-    i = jnp.arange(n, dtype=float)
-    km = jnp.exp(-2.0 * zeta * jnp.pi / (n * jnp.sqrt(1.0 - zeta**2)))
+    omega, zeta, xp = _checked(omega, zeta)
+    i = xp.arange(n, dtype=float)
+    km = xp.exp(-2.0 * zeta * xp.pi / (n * xp.sqrt(1.0 - zeta**2)))
     w = km[..., None] ** i
-    amps = w / jnp.sum(w, axis=-1, keepdims=True)
-    times = i * damped_period(omega, zeta)[..., None] / n
-    return Shaper(amps, times)
+    amps = w / xp.sum(w, axis=-1, keepdims=True)
+    times = i * _damped_period(omega, zeta, xp)[..., None] / n
+    return _shaper(amps, times)
 
 
 def mis_zvd(omega, zeta=0.0, n=2, m=3):
@@ -127,9 +147,9 @@ def ei(omega, zeta=0.0, vtol=0.05):
     insensitivity is 0; :func:`jshape.insensitivity` warns (``BandWarning``) and
     :func:`jshape.band_info` flags it ("model_miss").
     """
-    omega, zeta = _checked(omega, zeta, vtol)
-    V = jnp.asarray(vtol, dtype=float)
-    Td = damped_period(omega, zeta)
+    omega, zeta, xp = _checked(omega, zeta, vtol)
+    V = xp.asarray(vtol, dtype=float)
+    Td = _damped_period(omega, zeta, xp)
     a1 = 0.24968 + 0.24961 * V + 0.80008 * zeta + 1.23328 * V * zeta + 0.49599 * zeta**2 + 3.17316 * V * zeta**2
     a3 = 0.25149 + 0.21474 * V - 0.83249 * zeta + 1.41498 * V * zeta + 0.85181 * zeta**2 - 4.90094 * V * zeta**2
     t2 = (
@@ -142,12 +162,13 @@ def ei(omega, zeta=0.0, vtol=0.05):
         + 336.989 * V**2 * zeta**3
     )
     exact = zeta == 0.0
-    a1 = jnp.where(exact, (1.0 + V) / 4.0, a1)
-    a3 = jnp.where(exact, (1.0 + V) / 4.0, a3)
-    t2 = jnp.where(exact, 0.5, t2)
-    amps = jnp.stack([a1, 1.0 - a1 - a3, a3], axis=-1)
-    times = jnp.stack([jnp.zeros_like(Td), t2 * Td, Td], axis=-1)
-    return Shaper(amps, times)
+    a1 = xp.where(exact, (1.0 + V) / 4.0, a1)
+    a3 = xp.where(exact, (1.0 + V) / 4.0, a3)
+    t2 = xp.where(exact, 0.5, t2)
+    a1, a3, t2, Td = xp.broadcast_arrays(a1, a3, t2, Td)
+    amps = xp.stack([a1, 1.0 - a1 - a3, a3], axis=-1)
+    times = xp.stack([xp.zeros_like(Td), t2 * Td, Td], axis=-1)
+    return _shaper(amps, times)
 
 
 # Table 2.1 (Singhose et al. 1994; Vaughan et al. 2008), vtol = 5 %:
@@ -188,16 +209,16 @@ TABLE_2_1 = {
 }
 
 
-def _fit_shaper(table, omega, zeta, amplitudes=None, basis_power=1):
-    """Evaluate a published fit t_i = poly(zeta) * 2 pi / omega (and A_i = poly(zeta))."""
-    T = 2.0 * jnp.pi / omega
+def _fit_shaper(table, omega, zeta, xp, amplitudes=None, basis_power=1):
+    """Evaluate a published fit t_i = poly(zeta) * 2 pi / omega (and A_i = poly(zeta)): (amplitudes, times)."""
+    T = 2.0 * xp.pi / omega
     x = zeta**basis_power
-    times = jnp.stack([_poly(c, x) * T for c in table["t"]], axis=-1)
+    times = xp.stack(xp.broadcast_arrays(*[_poly(c, x) * T for c in table["t"]]), axis=-1)
     if amplitudes is None:
-        amps = jnp.stack([_poly(c, x) for c in table["A"]], axis=-1)
+        amps = xp.stack(xp.broadcast_arrays(*[_poly(c, x) + 0.0 * T for c in table["A"]]), axis=-1)
     else:
-        amps = jnp.broadcast_to(jnp.asarray(amplitudes, dtype=float), times.shape)
-    return Shaper(amps, times)
+        amps = xp.broadcast_to(xp.asarray(amplitudes, dtype=float), times.shape)
+    return amps, times
 
 
 def _check_fit_vtol(vtol, name, closed_form_at_zero=True):
@@ -209,14 +230,15 @@ def _check_fit_vtol(vtol, name, closed_form_at_zero=True):
         )
 
 
-def _exact_or_fit(exact, name, omega, zeta, vtol):
-    """The undamped closed form where zeta == 0, the published Table 2.1 fit elsewhere (5 % only)."""
-    if not _v.is_traced(zeta) and float(jnp.max(zeta)) == 0.0:
-        return exact
+def _exact_or_fit(exact, name, omega, zeta, vtol, xp):
+    """The undamped closed form ``exact`` (amplitudes, times) where zeta == 0, the published Table 2.1 fit
+    elsewhere (5 % only)."""
+    if not _v.is_traced(zeta) and float(np.max(zeta)) == 0.0:
+        return _shaper(*exact)
     _check_fit_vtol(vtol, name)
-    fit = _fit_shaper(TABLE_2_1[name], omega, zeta)
+    amps, times = _fit_shaper(TABLE_2_1[name], omega, zeta, xp)
     use = (zeta == 0.0)[..., None]
-    return Shaper(jnp.where(use, exact.amplitudes, fit.amplitudes), jnp.where(use, exact.times, fit.times))
+    return _shaper(xp.where(use, exact[0], amps), xp.where(use, exact[1], times))
 
 
 def ei2h(omega, zeta=0.0, vtol=0.05):
@@ -228,16 +250,14 @@ def ei2h(omega, zeta=0.0, vtol=0.05):
     zeta > 0: **published curve fit** Table 2.1, valid for vtol = 5 % and
     0 <= zeta <= 0.3 (max error < 0.5 % claimed).
     """
-    omega, zeta = _checked(omega, zeta, vtol)
-    V = jnp.asarray(vtol, dtype=float)
-    X = (V**2 * (jnp.sqrt(1.0 - V**2) + 1.0)) ** (1.0 / 3.0)
+    omega, zeta, xp = _checked(omega, zeta, vtol)
+    V = xp.asarray(vtol, dtype=float)
+    X = (V**2 * (xp.sqrt(1.0 - V**2) + 1.0)) ** (1.0 / 3.0)
     a1 = (3 * X**2 + 2 * X + 3 * V**2) / (16 * X)
-    T = 2.0 * jnp.pi / omega
-    exact = Shaper(
-        jnp.stack([a1, 0.5 - a1, 0.5 - a1, a1], axis=-1),
-        jnp.stack([0 * T, 0.5 * T, T, 1.5 * T], axis=-1),
-    )
-    return _exact_or_fit(exact, "ei2h", omega, zeta, vtol)
+    T = 2.0 * xp.pi / omega
+    a1, T = xp.broadcast_arrays(a1, T)
+    exact = (xp.stack([a1, 0.5 - a1, 0.5 - a1, a1], axis=-1), xp.stack([0 * T, 0.5 * T, T, 1.5 * T], axis=-1))
+    return _exact_or_fit(exact, "ei2h", omega, zeta, vtol, xp)
 
 
 def ei3h(omega, zeta=0.0, vtol=0.05):
@@ -249,16 +269,15 @@ def ei3h(omega, zeta=0.0, vtol=0.05):
     zeta > 0: **published curve fit** Table 2.1, valid for vtol = 5 % and
     0 <= zeta <= 0.2 (max error < 0.4 % claimed).
     """
-    omega, zeta = _checked(omega, zeta, vtol)
-    V = jnp.asarray(vtol, dtype=float)
-    a1 = (1 + 3 * V + 2 * jnp.sqrt(2 * V * (V + 1))) / 16
+    omega, zeta, xp = _checked(omega, zeta, vtol)
+    V = xp.asarray(vtol, dtype=float)
+    a1 = (1 + 3 * V + 2 * xp.sqrt(2 * V * (V + 1))) / 16
     a2 = (1 - V) / 4
-    T = 2.0 * jnp.pi / omega
-    exact = Shaper(
-        jnp.stack([a1, a2, 1 - 2 * (a1 + a2), a2, a1], axis=-1),
-        jnp.stack([0 * T, 0.5 * T, T, 1.5 * T, 2 * T], axis=-1),
-    )
-    return _exact_or_fit(exact, "ei3h", omega, zeta, vtol)
+    T = 2.0 * xp.pi / omega
+    a1, a2, T = xp.broadcast_arrays(a1, a2, T)
+    exact = (xp.stack([a1, a2, 1 - 2 * (a1 + a2), a2, a1], axis=-1),
+             xp.stack([0 * T, 0.5 * T, T, 1.5 * T, 2 * T], axis=-1))
+    return _exact_or_fit(exact, "ei3h", omega, zeta, vtol, xp)
 
 
 # --------------------------------------------------------------------- negative shapers
@@ -310,11 +329,11 @@ def negative_amplitudes(rule, n):
 
 
 def _negative(name, omega, zeta, vtol=_NO_VTOL):
-    omega, zeta = _checked(omega, zeta, vtol)
+    omega, zeta, xp = _checked(omega, zeta, vtol)
     if vtol is not _NO_VTOL:
         _check_fit_vtol(vtol, name, closed_form_at_zero=False)
     row = TABLE_NEGATIVE[name]
-    return _fit_shaper(row, omega, zeta, amplitudes=negative_amplitudes(row["rule"], len(row["t"])))
+    return _shaper(*_fit_shaper(row, omega, zeta, xp, amplitudes=negative_amplitudes(row["rule"], len(row["t"]))))
 
 
 def _negative_doc(name, table, kind):

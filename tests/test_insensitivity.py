@@ -78,7 +78,7 @@ def test_impulse_counts_of_a_bucket_share_one_compiled_scan_and_keep_their_value
     from jshape.insensitivity import _spec
 
     spec = _spec("contiguous", (0.0, 2.0), 8003, 1e-6, 64)  # a grid no other test uses: a fresh jit cache entry
-    args = (jnp.asarray(2.5), jnp.asarray(0.0), jnp.asarray(0.05))
+    args = tuple(jnp.asarray(v, dtype=float) for v in (2.5, 0.0, 0.05))  # strong float64, as all_kinds makes them
     before = K._all_kinds._cache_size()
     for order in (0, 1, 2):
         sh = S.zv_derivative(2.5, 0.0, order)
