@@ -11,7 +11,7 @@ the closed forms and eq. 2.17; the tables 2.1-2.4 state ``T_d = 2*pi/omega``
 
 Concrete arguments are evaluated in NumPy and the shaper is handed over as JAX arrays: a closed form is a few
 microseconds of host arithmetic, where the same expressions in eager ``jax.numpy`` compiled one small XLA program
-per operation and shape (about a dozen per constructor, 10-40 ms each in a fresh process; docs/decisions.md
+per operation and shape (about a dozen per constructor, 3-40 ms each in a fresh process; docs/decisions.md
 D57).  Under ``jit``/``vmap``/``grad`` (traced arguments) the same code runs in ``jax.numpy``.
 """
 from __future__ import annotations
