@@ -190,9 +190,14 @@ def insensitivity_value(x, omega, zeta, vtol, spec):
 
 
 @functools.partial(jax.jit, static_argnames=("spec",))
-def insensitivity(x, omega, zeta, vtol, spec):
-    """Jitted :func:`insensitivity_value` (one compilation per spec and move structure)."""
+def _insensitivity(x, omega, zeta, vtol, spec):
     return insensitivity_value(x, omega, zeta, vtol, spec)
+
+
+def insensitivity(x, omega, zeta, vtol, spec):
+    """Jitted :func:`insensitivity_value` (one compilation per spec and move structure; a concrete shaper is
+    padded to its impulse-count bucket first, :func:`bucketed`)."""
+    return _insensitivity(bucketed(x), _strong(omega), _strong(zeta), _strong(vtol), spec)
 
 
 def all_kinds_value(x, omega, zeta, vtol, spec):
@@ -248,7 +253,11 @@ def all_kinds(x, omega, zeta, vtol, spec):
 
 
 @functools.partial(jax.jit, static_argnames=("spec",))
-def band_edges(x, omega, zeta, vtol, spec):
-    """Jitted :func:`edges` as (array [lo, hi], model_ok)."""
+def _band_edges(x, omega, zeta, vtol, spec):
     lo, hi, ok = edges(x, omega, zeta, vtol, spec)
     return jnp.stack([lo, hi]), ok
+
+
+def band_edges(x, omega, zeta, vtol, spec):
+    """Jitted :func:`edges` as (array [lo, hi], model_ok); a concrete shaper is padded first (:func:`bucketed`)."""
+    return _band_edges(bucketed(x), _strong(omega), _strong(zeta), _strong(vtol), spec)

@@ -93,6 +93,12 @@ def test_impulse_counts_of_a_bucket_share_one_compiled_scan_and_keep_their_value
     # one program for the bucket (ZVDD is already 4 impulses: its unpadded reference is that program) plus the
     # unpadded 2- and 3-impulse references
     assert K._all_kinds._cache_size() - before == 1 + 2
+    # the edges-only and one-kind kernels (jshape.band_edges, the traced/ignore path of jshape.insensitivity) too
+    for kernel, jitted in ((K.band_edges, K._band_edges), (K.insensitivity, K._insensitivity)):
+        before = jitted._cache_size()
+        for order in (0, 1, 2):
+            kernel(S.zv_derivative(2.5, 0.0, order), 2.5, 0.0, 0.05, spec)
+        assert jitted._cache_size() - before == 1
     # traced shapers are never padded (a gradient through max(times) would split at a tie)
     assert jax.jit(lambda t: K.bucketed(jshape.Shaper(jnp.ones(2) / 2, t)).n)(jnp.array([0.0, 1.0])) == 2
 
