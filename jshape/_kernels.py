@@ -53,6 +53,57 @@ def phi1(z):
     return jnp.where(small, series, em1 / zs)
 
 
+# sin and cos on [-pi/4, pi/4] (Cephes' double-precision minimax coefficients, highest order first) and
+# pi/2 in three parts of 33, 33 and 53 bits (fdlibm), so k * part is exact for |k| < 2**20.
+_SIN = (1.58962301576546568060e-10, -2.50507477628578072866e-8, 2.75573136213857245213e-6,
+        -1.98412698295895385996e-4, 8.33333333332211858878e-3, -1.66666666666666307295e-1)
+_COS = (-1.13585365213876817300e-11, 2.08757008419747316778e-9, -2.75573141792967388112e-7,
+        2.48015872888517045348e-5, -1.38888888888730564116e-3, 4.16666666666665929218e-2)
+_PIO2 = (1.57079632673412561417e+00, 6.07710050630396597660e-11, 2.02226624871116645580e-21)
+SINCOS_MAX = 1e6  # |x| up to which :func:`sincos` is accurate to ~1 ulp
+
+
+def _horner(coefs, x):
+    y = coefs[0]
+    for c in coefs[1:]:
+        y = y * x + c
+    return y
+
+
+@jax.custom_jvp
+def sincos(x):
+    """(sin x, cos x) of real ``x`` from plain arithmetic, so XLA fuses and vectorises it (D58).
+
+    XLA's CPU ``sin``/``cos`` (and so complex ``exp``) cost ~12 ns per float64 element on this machine, a
+    Cody-Waite reduction by pi/2 and two degree-13/14 polynomials ~3.5 ns.  Accurate to ~1 ulp for
+    ``|x| <= SINCOS_MAX`` (tests/test_fast_kernels.py compares with NumPy); beyond it the reduction loses
+    digits.  The derivative is the exact pair (cos x, -sin x), not the polynomials' own.
+    """
+    k = jnp.round(x * (2.0 / np.pi))
+    r = ((x - k * _PIO2[0]) - k * _PIO2[1]) - k * _PIO2[2]
+    r2 = r * r
+    s = r + r * r2 * _horner(_SIN, r2)
+    c = 1.0 - 0.5 * r2 + r2 * r2 * _horner(_COS, r2)
+    q = jnp.mod(k, 4.0)
+    sin = jnp.where(q == 0, s, jnp.where(q == 1, c, jnp.where(q == 2, -s, -c)))
+    cos = jnp.where(q == 0, c, jnp.where(q == 1, -s, jnp.where(q == 2, -c, s)))
+    return sin, cos
+
+
+@sincos.defjvp
+def _sincos_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    s, c = sincos(x)
+    return (s, c), (c * dx, -s * dx)
+
+
+def cexp(z):
+    """exp(z) of complex ``z`` as exp(Re z) (cos + i sin)(Im z) with :func:`sincos` (|Im z| <= SINCOS_MAX)."""
+    s, c = sincos(jnp.imag(z))
+    e = jnp.exp(jnp.real(z))
+    return jax.lax.complex(e * c, e * s)
+
+
 def vibration_at_pole(x, lam):
     """Eq. 2.6 at the pole ``lam``: exp(-Re(lam) tau) |P(lam)| / |distance| for any move ``x``.
 

@@ -107,29 +107,93 @@ ON_FAIL = ("raise", "warn", "ignore")
 
 
 # ----------------------------------------------------------------------------- fast kernel
-def _phi1_fast(z):
-    """(exp(z) - 1)/z with a 7-term series below |z| = 0.01 (relative error < 3e-14; surrogate only)."""
-    small = jnp.abs(z) < 0.01
-    zs = jnp.where(small, jnp.ones_like(z), z)
-    series = 1.0 + z * (1 / 2 + z * (1 / 6 + z * (1 / 24 + z * (1 / 120 + z * (1 / 720 + z / 5040)))))
-    return jnp.where(small, series, (jnp.exp(zs) - 1.0) / zs)
-
-
-def _segment_transform(durations, Lk, L2, L3, lam, phi1=_phi1_fast):
+def _segment_transform(durations, Lk, L2, L3, lam):
     """P(lam) of CPRVPR-form segments, simplified with R_k d_k = 2 pi (exact up to round-off).
 
     With v_k(u) = (R/2pi)(L_k - L2 cos Ru + L3 sin Ru) and exp((lam +- iR) d) =
     exp(lam d), segment k contributes
     exp(lam s_k) [L_k phi1(lam d) - (L2 lam + L3 R) phi1((lam - iR) d) / (lam + iR)];
     the only pole, lam = -iR, is off the positive-frequency axis.  ``lam`` [M] -> P [M].
-    ``phi1``: the fast series (surrogate) or :func:`jshape._kernels.phi1` (exact scoring, a few ulp).
+    The exact scoring's transform (:func:`jshape._kernels.phi1`, a few ulp); the optimiser's surrogate is
+    :func:`_surrogate_transform`.
     """
     d = durations
     starts = jnp.cumsum(d) - d
     R = 2 * jnp.pi / d
     lam = lam[:, None]
-    seg = Lk * phi1(lam * d) - (L2 * lam + L3 * R) * phi1((lam - 1j * R) * d) / (lam + 1j * R)
+    seg = Lk * K.phi1(lam * d) - (L2 * lam + L3 * R) * K.phi1((lam - 1j * R) * d) / (lam + 1j * R)
     return jnp.sum(jnp.exp(lam * starts) * seg, axis=-1)
+
+
+def _phi1_series(z):
+    return 1.0 + z * (1 / 2 + z * (1 / 6 + z * (1 / 24 + z * (1 / 120 + z * (1 / 720 + z / 5040)))))
+
+
+def _dphi1_series(z):
+    return 1 / 2 + z * (1 / 3 + z * (1 / 8 + z * (1 / 30 + z * (1 / 144 + z * (1 / 840 + z / 5760)))))
+
+
+def _phi1_pair(z, em1):
+    """phi1(z) and phi1'(z) = (e^z - phi1(z)) / z from e^z - 1 = ``em1``, 7-term series below |z| = 0.01."""
+    small = jnp.abs(z) < 0.01
+    zs = jnp.where(small, jnp.ones_like(z), z)
+    f = em1 / zs
+    return jnp.where(small, _phi1_series(z), f), jnp.where(small, _dphi1_series(z), (em1 + 1.0 - f) / zs)
+
+
+def _surrogate_parts(d, Lk, L2, L3, lam):
+    s = jnp.cumsum(d) - d
+    R = 2 * jnp.pi / d
+    L = lam[:, None]
+    z1 = L * d
+    ez = K.cexp(z1)  # exp((lam - iR) d) = exp(lam d) exp(-2 pi i): one complex exponential per segment
+    E = jnp.concatenate([jnp.ones_like(ez[:, :1]), jnp.cumprod(ez[:, :-1], axis=-1)], axis=-1)  # exp(lam s_k)
+    f1, f1p = _phi1_pair(z1, ez - 1.0)
+    f2, f2p = _phi1_pair((L - 1j * R) * d, ez - 1.0)
+    q = 1.0 / (L + 1j * R)
+    c = L2 * L + L3 * R
+    Es = E * (Lk * f1 - c * f2 * q)
+    return s, R, L, E, f1, f1p, f2 * q, f2p * q, q, c, Es
+
+
+@jax.custom_vjp
+def _surrogate_transform(d, Lk, L2, L3, lam):
+    """:func:`_segment_transform` for the optimiser's surrogate: 2-3x faster with its gradient (D58).
+
+    One complex exponential per segment and frequency instead of three (exp(lam s_k) as a running product
+    of exp(lam d_j), and exp((lam - iR_k) d_k) = exp(lam d_k) since R_k d_k = 2 pi), taken with
+    :func:`jshape._kernels.cexp`; phi1 by the 7-term series below |z| = 0.01 (relative error < 1e-13,
+    D8's exact kernel is for scoring); and a hand-written reverse pass that reuses the forward's
+    pieces (autodiff of the complex expression made XLA materialise ~40 fused [M, K] complex loops).
+    ``tests/test_fast_kernels.py`` checks the value against a NumPy quadrature and the gradient against
+    NumPy central differences and autodiff of the exact transform.
+    """
+    return jnp.sum(_surrogate_parts(d, Lk, L2, L3, lam)[-1], axis=-1)
+
+
+def _surrogate_fwd(d, Lk, L2, L3, lam):
+    parts = _surrogate_parts(d, Lk, L2, L3, lam)
+    P = jnp.sum(parts[-1], axis=-1)
+    return P, (d, Lk, L2, L3, P) + parts
+
+
+def _surrogate_bwd(res, Pbar):
+    d, Lk, L2, L3, P, s, R, L, E, f1, f1p, f2q, f2pq, q, c, Es = res
+    pb = Pbar[:, None]
+    G = pb * E
+    Rp = -R / d  # dR/dd; the second phi1's argument (lam - iR) d has derivative lam in d
+    dseg_dd = Lk * L * f1p - (L3 * Rp * f2q + c * (L * f2pq - 1j * Rp * f2q * q))
+    later = P[:, None] - jnp.cumsum(Es, axis=-1)  # sum over j > k of the later segments (their start moves)
+    dd = jnp.sum(jnp.real(G * dseg_dd + pb * L * later), axis=0)
+    dLk = jnp.sum(jnp.real(G * f1), axis=0)
+    dL2 = jnp.sum(jnp.real(-G * L * f2q), axis=0)
+    dL3 = jnp.sum(jnp.real(-G * R * f2q), axis=0)
+    dseg_dlam = Lk * d * f1p - (L2 * f2q + c * (d * f2pq - f2q * q))
+    dlam = jnp.sum(G * dseg_dlam + pb * s * Es, axis=-1)
+    return dd, dLk, dL2, dL3, dlam
+
+
+_surrogate_transform.defvjp(_surrogate_fwd, _surrogate_bwd)
 
 
 # ----------------------------------------------------------------------------- static configuration
@@ -215,9 +279,10 @@ def _shaper_factor(sh_amp, sh_time, lam):
     return jnp.abs(P) * jnp.exp(-jnp.real(lam) * jnp.max(sh_time)) / jnp.abs(jnp.sum(sh_amp))
 
 
-def _band_vibration(cmd, T, r, omega, zeta, sh_amp, sh_time, phi1=_phi1_fast):
+def _band_vibration(cmd, T, r, omega, zeta, sh_amp, sh_time, exact=False):
     lam = pole(r * omega, zeta)
-    P = _segment_transform(cmd.durations, cmd.segment_distances, cmd.cycloid, cmd.versine, lam, phi1)
+    transform = _segment_transform if exact else _surrogate_transform
+    P = transform(cmd.durations, cmd.segment_distances, cmd.cycloid, cmd.versine, lam)
     V = jnp.abs(P) * jnp.exp(-jnp.real(lam) * T) / jnp.abs(cmd.distance)
     return V * _shaper_factor(sh_amp, sh_time, lam)
 
@@ -334,7 +399,7 @@ def _exact_scores(cmd, T, mask, tau, bd, distance, omega, zeta, vtol, weights, s
     T_sh = jnp.max(sh_time)
 
     def Vc(r):
-        return _band_vibration(cmd, T, r, omega, zeta, sh_amp, sh_time, K.phi1)
+        return _band_vibration(cmd, T, r, omega, zeta, sh_amp, sh_time, exact=True)
 
     lo, hi, ok, total = _one_scan(Vc, vtol, spec.window, spec.n_grid)
     ins = {"contiguous": hi - lo, "symmetric": 2.0 * jnp.minimum(1.0 - lo, hi - 1.0), "total": total}

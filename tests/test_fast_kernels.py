@@ -1,0 +1,79 @@
+"""The optimiser's fast kernels (D58): polynomial sin/cos and the surrogate segment transform.
+
+Both are checked against independent computations: NumPy's sin/cos, and a NumPy Gauss-Legendre
+quadrature of the segment velocity (value) plus NumPy central differences of that quadrature and JAX's
+autodiff of the exact transform (gradient, which the surrogate writes by hand).
+"""
+import numpy as np
+import jax
+import jax.numpy as jnp
+import pytest
+
+from jshape import _kernels as K
+from jshape.design import command_opt as C
+from jshape.vibration import pole
+
+
+def test_sincos_matches_numpy_to_an_ulp():
+    rng = np.random.default_rng(0)
+    x = np.concatenate([rng.uniform(-1e3, 1e3, 20000), np.linspace(-7, 7, 4001), [0.0, np.pi / 4, -np.pi / 2],
+                        rng.uniform(-K.SINCOS_MAX, K.SINCOS_MAX, 2000)])
+    s, c = (np.asarray(a) for a in jax.jit(K.sincos)(jnp.asarray(x)))
+    assert np.max(np.abs(s - np.sin(x))) <= 4.5e-16
+    assert np.max(np.abs(c - np.cos(x))) <= 4.5e-16
+    ds = jax.grad(lambda x: jnp.sum(K.sincos(x)[0] + 2.0 * K.sincos(x)[1]))(jnp.asarray(x))
+    np.testing.assert_allclose(np.asarray(ds), np.cos(x) - 2.0 * np.sin(x), rtol=0, atol=1e-15)
+    z = x[:500] * 1e-3 + 1j * x[500:1000]
+    np.testing.assert_allclose(np.asarray(K.cexp(jnp.asarray(z))), np.exp(z), rtol=1e-15)
+
+
+def _numpy_transform(d, Lk, L2, L3, lam, nodes=64):
+    """P(lam) = sum_k int_0^d_k v_k(u) exp(lam (s_k + u)) du, v_k = (R/2pi)(L_k - L2 cos Ru + L3 sin Ru)."""
+    x, w = np.polynomial.legendre.leggauss(nodes)
+    s0 = np.cumsum(d) - d
+    P = np.zeros(lam.shape, complex)
+    for k in range(d.size):
+        u = 0.5 * d[k] * (x + 1)
+        R = 2 * np.pi / d[k]
+        v = R / (2 * np.pi) * (Lk[k] - L2[k] * np.cos(R * u) + L3[k] * np.sin(R * u))
+        P += np.exp(lam[:, None] * (s0[k] + u)) @ (0.5 * d[k] * w * v)
+    return P
+
+
+@pytest.mark.parametrize("seed, K_, zeta", [(0, 1, 0.0), (1, 6, 0.2)])
+def test_surrogate_transform_value_and_gradient(seed, K_, zeta):
+    rng = np.random.default_rng(seed)
+    d, Lk = rng.uniform(0.1, 1.5, K_), rng.uniform(0.0, 1.0, K_)
+    L2, L3 = rng.normal(size=K_), rng.normal(size=K_)
+    omega = rng.uniform(0.5, 8.0)
+    # a grid from near 0 (the series branch) to 2, plus lam d_k = 2 pi i (the second phi1 at its series point)
+    r = np.concatenate([np.linspace(1e-4, 2.0, 40), 2 * np.pi / d / omega])
+    lam = np.asarray(pole(r * omega, zeta))
+    got = np.asarray(jax.jit(C._surrogate_transform)(*(jnp.asarray(a) for a in (d, Lk, L2, L3, lam))))
+    want = _numpy_transform(d, Lk, L2, L3, lam)
+    np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-12 * np.max(np.abs(want)))
+
+    wts = rng.uniform(size=r.size)
+
+    def loss(transform):
+        return lambda d, Lk, L2, L3, r: jnp.sum(wts * jnp.abs(transform(d, Lk, L2, L3, pole(r * omega, zeta))))
+
+    args = tuple(jnp.asarray(a) for a in (d, Lk, L2, L3, r))
+    g_fast = jax.jit(jax.grad(loss(C._surrogate_transform), argnums=range(5)))(*args)
+    g_auto = jax.jit(jax.grad(loss(C._segment_transform), argnums=range(5)))(*args)
+    for a, b in zip(g_fast, g_auto):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-10)
+
+    def numpy_loss(d, Lk, L2, L3):
+        return np.sum(wts * np.abs(_numpy_transform(d, Lk, L2, L3, lam)))
+
+    h = 1e-6
+    for i, a in enumerate((d, Lk, L2, L3)):
+        fd = []
+        for k in range(K_):
+            up, dn = [list((d, Lk, L2, L3)) for _ in range(2)]
+            up[i], dn[i] = a.copy(), a.copy()
+            up[i][k] += h
+            dn[i][k] -= h
+            fd.append((numpy_loss(*up) - numpy_loss(*dn)) / (2 * h))
+        np.testing.assert_allclose(np.asarray(g_fast[i]), fd, rtol=1e-6, atol=1e-6 + 1e-8 * np.max(np.abs(fd)))
