@@ -28,6 +28,7 @@ implemented.  See the issue-5 errata.
 """
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 from typing import Any
@@ -116,6 +117,7 @@ def _linear_coefficients(t, y, w, sigma, omega_d, t_ref, offset):
     return coef, B
 
 
+@functools.partial(jax.jit, static_argnames=("offset",))
 def _projected(theta, t, y, w, t_ref, offset):
     """Variable projection at theta = (sigma, omega_d): residual, Kaufman Jacobian, coefficients.
 
@@ -175,6 +177,7 @@ def _fit_decay(t, y, w, t_ref, sigma0, omega_d0, iters=40, offset=True):
     amplitude and phase refer to.  Returns a :class:`DecayFit`.
     """
     theta0 = jnp.stack([jnp.asarray(sigma0, dtype=float), jnp.asarray(omega_d0, dtype=float)])
+    # _projected is jitted: its four calls below are traced once (inlined again when the fit is compiled)
     fun = lambda th: _projected(th, t, y, w, t_ref, offset)  # noqa: E731
 
     def cost(r):

@@ -151,10 +151,17 @@ def _concrete_scalar_leaves(plant):
     return (not _v.is_traced(plant)) and all(np.ndim(l) == 0 for l in leaves)
 
 
+@jax.jit
+def _rest_jacobian(plant):
+    """d f / d state at rest (one compiled program per plant type, not one eager program per operation)."""
+    return jax.jacfwd(lambda s: plant.vector_field(0.0, s, _Hold()))(jnp.zeros(plant.n_states))
+
+
 def _eigvals_numpy(plant):
     """Eigenvalues of the plant linearised about rest (numpy; concrete scalar plants only)."""
-    A = np.asarray(jax.jacfwd(lambda s: plant.vector_field(0.0, s, _Hold()))(jnp.zeros(plant.n_states)))
-    return np.linalg.eigvals(A)
+    leaves, tree = jax.tree_util.tree_flatten(plant)
+    strong = jax.tree_util.tree_unflatten(tree, [np.asarray(x, float) for x in leaves])  # one program per type
+    return np.linalg.eigvals(np.asarray(_rest_jacobian(strong)))
 
 
 # ---------------------------------------------------------------- second-order modes
