@@ -344,17 +344,29 @@ def cprvpr_excursions(distance, duration, omega, zeta=0.0):
     L1 = L R (R - 2 zeta omega)/omega^2 (ramp), L2 = L (1 - R^2/omega^2)
     (cycloid), L3 = 2 L zeta R / omega (ramped versine), R = 2 pi / tau.
     """
-    L, tau = _as_float(distance), _as_float(duration)
-    w, z = _as_float(omega), _as_float(zeta)
-    R = 2 * jnp.pi / tau
+    xp = _ns(distance, duration, omega, zeta)
+    out = _excursions(distance, duration, omega, zeta, xp)
+    return out if xp is jnp else tuple(jnp.asarray(x) for x in out)
+
+
+def _ns(*values):
+    """jax.numpy if any value is traced, NumPy otherwise: concrete constructors run as host arithmetic instead of
+    one eager XLA program per operation (the rule of :mod:`jshape.shapers`, docs/decisions.md D57)."""
+    return jnp if any(isinstance(v, jax.core.Tracer) for v in values) else np
+
+
+def _excursions(distance, duration, omega, zeta, xp):
+    L, tau = xp.asarray(distance, dtype=float), xp.asarray(duration, dtype=float)
+    w, z = xp.asarray(omega, dtype=float), xp.asarray(zeta, dtype=float)
+    R = 2 * xp.pi / tau
     return L * R * (R - 2 * z * w) / w**2, L * (1 - R**2 / w**2), 2 * L * z * R / w
 
 
-def _cprvpr_coefficients(distance, duration, omega, zeta):
-    _, L2, L3 = cprvpr_excursions(distance, duration, omega, zeta)
-    R = 2 * jnp.pi / _as_float(duration)
-    L = _as_float(distance)
-    return R, L * R / (2 * jnp.pi), -L2 * R / (2 * jnp.pi), L3 * R / (2 * jnp.pi)
+def _cprvpr_coefficients(distance, duration, omega, zeta, xp=jnp):
+    _, L2, L3 = _excursions(distance, duration, omega, zeta, xp)
+    R = 2 * xp.pi / xp.asarray(duration, dtype=float)
+    L = xp.asarray(distance, dtype=float)
+    return R, L * R / (2 * xp.pi), -L2 * R / (2 * xp.pi), L3 * R / (2 * xp.pi)
 
 
 def segmented_cprvpr(distances, durations, omega, zeta=0.0):
@@ -364,11 +376,12 @@ def segmented_cprvpr(distances, durations, omega, zeta=0.0):
     covers distances[k] in durations[k]).  The basis of M-CPRVPR (equal
     split) and of ``jshape.commands.segmented`` (free split, issue 4).
     """
-    distances = _as_float(distances)
-    durations = _as_float(durations)
-    R, c0, c1, c2 = _cprvpr_coefficients(distances, durations, omega, zeta)
-    starts = jnp.cumsum(durations, axis=-1) - durations
-    return TrigSegments(starts, durations, R, c0, c1, c2)
+    xp = _ns(distances, durations, omega, zeta)
+    distances = xp.asarray(distances, dtype=float)
+    durations = xp.asarray(durations, dtype=float)
+    R, c0, c1, c2 = _cprvpr_coefficients(distances, durations, omega, zeta, xp)
+    starts = xp.cumsum(durations, axis=-1) - durations
+    return TrigSegments(*(jnp.asarray(a) for a in (starts, durations, R, c0, c1, c2)))
 
 
 def _check_move(distance, duration, omega, zeta):
@@ -385,7 +398,8 @@ def cprvpr(distance, duration, omega, zeta=0.0):
     mode (omega, zeta) for every duration > 0 (verified: V <= 1e-12).
     """
     _check_move(distance, duration, omega, zeta)
-    return segmented_cprvpr(jnp.atleast_1d(distance), jnp.atleast_1d(duration), omega, zeta)
+    xp = _ns(distance, duration)
+    return segmented_cprvpr(xp.atleast_1d(distance), xp.atleast_1d(duration), omega, zeta)
 
 
 def mcprvpr(distance, duration, omega, zeta=0.0, segments=2):
@@ -401,9 +415,10 @@ def mcprvpr(distance, duration, omega, zeta=0.0, segments=2):
     """
     segments = _v.check_count("segments", segments)
     _check_move(distance, duration, omega, zeta)
-    L = _as_float(distance)
-    tau = _as_float(duration)
-    ones = jnp.ones(segments)
+    xp = _ns(distance, duration)
+    L = xp.asarray(distance, dtype=float)
+    tau = xp.asarray(duration, dtype=float)
+    ones = xp.ones(segments)
     return segmented_cprvpr(L[..., None] * ones / segments, tau[..., None] * ones / segments, omega, zeta)
 
 

@@ -108,7 +108,12 @@ def mode_pole(ratio, zeta, r=1.0):
 
     ``ratio`` is the mode's natural frequency relative to the reference mode,
     ``zeta`` its damping ratio, ``r`` the actual/modelled frequency ratio; all
-    broadcast (NumPy or JAX arrays)."""
+    broadcast (NumPy or JAX arrays).  Concrete arguments give a NumPy array (no eager XLA program per
+    operation), traced ones a JAX array."""
+    if not any(isinstance(v, jax.core.Tracer) for v in (ratio, zeta, r)):  # concrete: host arithmetic (D57)
+        w = TWO_PI * np.asarray(r, dtype=float) * np.asarray(ratio, dtype=float)
+        zeta = np.asarray(zeta, dtype=float)
+        return w * zeta + 1j * (w * np.sqrt(1.0 - zeta**2))
     w = TWO_PI * r * ratio
     zeta = jnp.asarray(zeta, dtype=float)
     return jax.lax.complex(jnp.asarray(w * zeta, dtype=float), jnp.asarray(w * jnp.sqrt(1.0 - zeta**2), dtype=float))
