@@ -329,7 +329,8 @@ def _trig_uniform_surface(tr, w0, dw, zetas, n, block, zeta_batch):
             mi = li + m * R
             m2 = lr * lr + mi * mi
             small = m2 * (d * d) < _SURFACE_SERIES**2
-            inv = jax.lax.complex(lr, -mi) / jnp.where(small, 1.0, m2)  # 1 / mu by one real division
+            rm2 = 1.0 / jnp.where(small, 1.0, m2)
+            inv = jax.lax.complex(lr * rm2, -mi * rm2)  # 1 / mu by one real division (no complex division)
             q = jax.lax.complex(lr, mi) * d
             ser = Es * d * (1.0 + q * (0.5 + q * (1.0 / 6.0 + q * (1.0 / 24.0 + q / 120.0))))
             P = P + coef * jnp.where(small, ser, (Ee * r - Es) * inv)
