@@ -236,17 +236,27 @@ class TrigSegments(_Command):
     def duration(self):
         return self.starts[..., -1] + self.durations[..., -1]
 
-    def _segment_distance(self):
+    def _segment_distance(self, xp=jnp):
         d, R = self.durations, self.rates
+        if xp is np:  # concrete fields: host arithmetic, no eager XLA program per operation (D57)
+            d, R, c0, c1, c2 = (np.asarray(a, dtype=float) for a in (d, R, self.c0, self.c1, self.c2))
+            sin_over = d * np.sinc(R * d / np.pi)
+            omc_over = 0.5 * R * d**2 * np.sinc(R * d / (2 * np.pi)) ** 2
+            return c0 * d + c1 * sin_over + c2 * omc_over
         return self.c0 * d + self.c1 * _sin_over(R, d) + self.c2 * _one_minus_cos_over(R, d)
+
+    def _host(self):
+        return np if not _v.is_traced(jax.tree_util.tree_leaves(self)) else jnp
 
     @property
     def segment_distances(self):
-        return self._segment_distance()
+        xp = self._host()
+        return jnp.asarray(self._segment_distance(xp))
 
     @property
     def distance(self):
-        return jnp.sum(self._segment_distance(), axis=-1)
+        xp = self._host()
+        return jnp.asarray(xp.sum(self._segment_distance(xp), axis=-1))
 
     def transform(self, lam):
         lam = jnp.asarray(lam)[..., None]
