@@ -30,8 +30,11 @@ _SERIES = 1e-4
 
 
 # ----------------------------------------------------------------------------- poles and transforms
-def pole(omega, zeta=0.0):
-    """The mode's pole lam = zeta*omega + i*omega*sqrt(1-zeta^2) (eq. 2.5.a, 2.7)."""
+def pole(omega, zeta=0.0, xp=jnp):
+    """The mode's pole lam = zeta*omega + i*omega*sqrt(1-zeta^2) (eq. 2.5.a, 2.7); ``xp=np`` on the host."""
+    if xp is np:
+        omega, zeta = np.asarray(omega, dtype=float), np.asarray(zeta, dtype=float)
+        return zeta * omega + 1j * (omega * np.sqrt(1.0 - zeta**2))
     omega = jnp.asarray(omega, dtype=float)
     zeta = jnp.asarray(zeta, dtype=float)
     return jax.lax.complex(zeta * omega, omega * jnp.sqrt(1.0 - zeta**2))
@@ -104,19 +107,20 @@ def cexp(z):
     return jax.lax.complex(e * c, e * s)
 
 
-def vibration_at_pole(x, lam):
+def vibration_at_pole(x, lam, xp=jnp):
     """Eq. 2.6 at the pole ``lam``: exp(-Re(lam) tau) |P(lam)| / |distance| for any move ``x``.
 
     For an impulse shaper the decay factor goes inside the sum,
     |sum_j A_j exp(lam (t_j - tau))|, whose terms have modulus <= |A_j|: no
     overflow to inf * 0 = NaN when Re(lam) tau is large (a mode far above the
-    model's, D52).
+    model's, D52).  ``xp=np``: a concrete Shaper evaluated on the host (no eager XLA programs, D57).
     """
     if isinstance(x, Shaper):
-        tau = jnp.max(x.times, axis=-1, keepdims=True)
-        lam = jnp.asarray(lam)
-        p = jnp.sum(x.amplitudes * jnp.exp(lam[..., None] * (x.times - tau)), axis=-1)
-        return jnp.abs(p) / jnp.abs(x.distance)
+        A, t = xp.asarray(x.amplitudes, dtype=float), xp.asarray(x.times, dtype=float)
+        tau = xp.max(t, axis=-1, keepdims=True)
+        lam = xp.asarray(lam)
+        p = xp.sum(A * xp.exp(lam[..., None] * (t - tau)), axis=-1)
+        return xp.abs(p) / xp.abs(xp.sum(A, axis=-1))
     p = x.transform(lam)
     return jnp.abs(p) * jnp.exp(-jnp.real(lam) * x.duration) / jnp.abs(x.distance)
 
@@ -248,7 +252,7 @@ def _insensitivity(x, omega, zeta, vtol, spec):
 def insensitivity(x, omega, zeta, vtol, spec):
     """Jitted :func:`insensitivity_value` (one compilation per spec and move structure; a concrete shaper is
     padded to its impulse-count bucket first, :func:`bucketed`)."""
-    return _insensitivity(bucketed(x), _strong(omega), _strong(zeta), _strong(vtol), spec)
+    return _insensitivity(*_scan_args(x, omega, zeta, vtol), spec)
 
 
 def all_kinds_value(x, omega, zeta, vtol, spec):
@@ -298,9 +302,14 @@ def _strong(v):
     return v if isinstance(v, jax.core.Tracer) else jnp.asarray(v, dtype=float)
 
 
+def _scan_args(x, omega, zeta, vtol):
+    """The band scans' arguments as their jitted kernels take them: the shaper bucketed, the scalars strong."""
+    return bucketed(x), _strong(omega), _strong(zeta), _strong(vtol)
+
+
 def all_kinds(x, omega, zeta, vtol, spec):
     """Jitted :func:`all_kinds_value`; a concrete shaper is padded first (:func:`bucketed`)."""
-    return _all_kinds(bucketed(x), _strong(omega), _strong(zeta), _strong(vtol), spec)
+    return _all_kinds(*_scan_args(x, omega, zeta, vtol), spec)
 
 
 @functools.partial(jax.jit, static_argnames=("spec",))
@@ -311,4 +320,4 @@ def _band_edges(x, omega, zeta, vtol, spec):
 
 def band_edges(x, omega, zeta, vtol, spec):
     """Jitted :func:`edges` as (array [lo, hi], model_ok); a concrete shaper is padded first (:func:`bucketed`)."""
-    return _band_edges(bucketed(x), _strong(omega), _strong(zeta), _strong(vtol), spec)
+    return _band_edges(*_scan_args(x, omega, zeta, vtol), spec)

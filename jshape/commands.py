@@ -37,14 +37,14 @@ class _Command:
 
 
 # ---------------------------------------------------------------- numerics
-def _sin_over(R, u):
+def _sin_over(R, u, xp=jnp):
     """sin(R u)/R, finite at R = 0."""
-    return u * jnp.sinc(R * u / jnp.pi)
+    return u * xp.sinc(R * u / xp.pi)
 
 
-def _one_minus_cos_over(R, u):
+def _one_minus_cos_over(R, u, xp=jnp):
     """(1 - cos(R u))/R, finite at R = 0."""
-    return 0.5 * R * u**2 * jnp.sinc(R * u / (2 * jnp.pi)) ** 2
+    return 0.5 * R * u**2 * xp.sinc(R * u / (2 * xp.pi)) ** 2
 
 
 def _as_float(x):
@@ -236,27 +236,21 @@ class TrigSegments(_Command):
     def duration(self):
         return self.starts[..., -1] + self.durations[..., -1]
 
-    def _segment_distance(self, xp=jnp):
-        d, R = self.durations, self.rates
-        if xp is np:  # concrete fields: host arithmetic, no eager XLA program per operation (D57)
-            d, R, c0, c1, c2 = (np.asarray(a, dtype=float) for a in (d, R, self.c0, self.c1, self.c2))
-            sin_over = d * np.sinc(R * d / np.pi)
-            omc_over = 0.5 * R * d**2 * np.sinc(R * d / (2 * np.pi)) ** 2
-            return c0 * d + c1 * sin_over + c2 * omc_over
-        return self.c0 * d + self.c1 * _sin_over(R, d) + self.c2 * _one_minus_cos_over(R, d)
-
-    def _host(self):
-        return np if not _v.is_traced(jax.tree_util.tree_leaves(self)) else jnp
+    def _segment_distance(self):
+        """Per-segment distances and their namespace (NumPy for concrete fields, D57)."""
+        xp = _v.namespace(self)
+        d, R, c0, c1, c2 = (xp.asarray(a, dtype=float) for a in (self.durations, self.rates, self.c0, self.c1,
+                                                                   self.c2))
+        return c0 * d + c1 * _sin_over(R, d, xp) + c2 * _one_minus_cos_over(R, d, xp), xp
 
     @property
     def segment_distances(self):
-        xp = self._host()
-        return jnp.asarray(self._segment_distance(xp))
+        return jnp.asarray(self._segment_distance()[0])
 
     @property
     def distance(self):
-        xp = self._host()
-        return jnp.asarray(xp.sum(self._segment_distance(xp), axis=-1))
+        dist, xp = self._segment_distance()
+        return jnp.asarray(xp.sum(dist, axis=-1))
 
     def transform(self, lam):
         lam = jnp.asarray(lam)[..., None]
@@ -355,15 +349,9 @@ def cprvpr_excursions(distance, duration, omega, zeta=0.0):
     L1 = L R (R - 2 zeta omega)/omega^2 (ramp), L2 = L (1 - R^2/omega^2)
     (cycloid), L3 = 2 L zeta R / omega (ramped versine), R = 2 pi / tau.
     """
-    xp = _ns(distance, duration, omega, zeta)
+    xp = _v.namespace(distance, duration, omega, zeta)
     out = _excursions(distance, duration, omega, zeta, xp)
     return out if xp is jnp else tuple(jnp.asarray(x) for x in out)
-
-
-def _ns(*values):
-    """jax.numpy if any value is traced, NumPy otherwise: concrete constructors run as host arithmetic instead of
-    one eager XLA program per operation (the rule of :mod:`jshape.shapers`, docs/decisions.md D57)."""
-    return jnp if any(isinstance(v, jax.core.Tracer) for v in values) else np
 
 
 def _excursions(distance, duration, omega, zeta, xp):
@@ -387,7 +375,7 @@ def segmented_cprvpr(distances, durations, omega, zeta=0.0):
     covers distances[k] in durations[k]).  The basis of M-CPRVPR (equal
     split) and of ``jshape.commands.segmented`` (free split, issue 4).
     """
-    xp = _ns(distances, durations, omega, zeta)
+    xp = _v.namespace(distances, durations, omega, zeta)
     distances = xp.asarray(distances, dtype=float)
     durations = xp.asarray(durations, dtype=float)
     R, c0, c1, c2 = _cprvpr_coefficients(distances, durations, omega, zeta, xp)
@@ -409,7 +397,7 @@ def cprvpr(distance, duration, omega, zeta=0.0):
     mode (omega, zeta) for every duration > 0 (verified: V <= 1e-12).
     """
     _check_move(distance, duration, omega, zeta)
-    xp = _ns(distance, duration)
+    xp = _v.namespace(distance, duration)
     return segmented_cprvpr(xp.atleast_1d(distance), xp.atleast_1d(duration), omega, zeta)
 
 
@@ -426,7 +414,7 @@ def mcprvpr(distance, duration, omega, zeta=0.0, segments=2):
     """
     segments = _v.check_count("segments", segments)
     _check_move(distance, duration, omega, zeta)
-    xp = _ns(distance, duration)
+    xp = _v.namespace(distance, duration)
     L = xp.asarray(distance, dtype=float)
     tau = xp.asarray(duration, dtype=float)
     ones = xp.ones(segments)

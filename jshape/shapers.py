@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -29,17 +28,12 @@ from . import validation as _v
 _NO_VTOL = object()
 
 
-def _ns(*values):
-    """The array namespace of a computation: jax.numpy if any value is traced, NumPy otherwise (module doc)."""
-    return jnp if any(isinstance(v, jax.core.Tracer) for v in values) else np
-
-
 def _checked(omega, zeta, vtol=_NO_VTOL):
     _v.check_positive("omega", omega)
     _v.check_zeta(zeta)
     if vtol is not _NO_VTOL:
         _v.check_vtol(vtol)
-    xp = _ns(omega, zeta, None if vtol is _NO_VTOL else vtol)
+    xp = _v.namespace(omega, zeta, None if vtol is _NO_VTOL else vtol)
     return xp.asarray(omega, dtype=float), xp.asarray(zeta, dtype=float), xp
 
 

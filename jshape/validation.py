@@ -20,6 +20,17 @@ def is_traced(x) -> bool:
     return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(x))
 
 
+def namespace(*values):
+    """The array namespace of a computation: jax.numpy if any value is traced, NumPy otherwise.
+
+    Concrete constructors and evaluations run as host arithmetic, where eager ``jax.numpy`` would compile one
+    small XLA program per operation and shape (docs/decisions.md D57); traced ones stay in JAX."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    return jnp if is_traced(values) else np
+
+
 def _concrete(x, name="value"):
     if is_traced(x):
         return None

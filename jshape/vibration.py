@@ -70,20 +70,8 @@ def residual_vibration(x, omega, zeta=0.0):
     check_move(x)
     _v.check_positive("omega", omega)
     _v.check_zeta(zeta)
-    if type(x) is Shaper and not _v.is_traced((x.amplitudes, x.times, omega, zeta)):
-        return jnp.asarray(_shaper_vibration_numpy(x, omega, zeta))
-    return _vibration_at_pole(x, pole(omega, zeta))
-
-
-def _shaper_vibration_numpy(x, omega, zeta):
-    """:func:`jshape._kernels.vibration_at_pole` of a concrete Shaper in NumPy (host arithmetic: in a fresh
-    process the same few eager jax.numpy operations compiled one XLA program each, ~0.5 s; D57)."""
-    A, t = np.asarray(x.amplitudes, dtype=float), np.asarray(x.times, dtype=float)
-    w, z = np.asarray(omega, dtype=float), np.asarray(zeta, dtype=float)
-    lam = z * w + 1j * (w * np.sqrt(1.0 - z**2))
-    tau = np.max(t, axis=-1, keepdims=True)
-    p = np.sum(A * np.exp(lam[..., None] * (t - tau)), axis=-1)
-    return np.abs(p) / np.abs(np.sum(A, axis=-1))
+    xp = _v.namespace(x, omega, zeta) if type(x) is Shaper else jnp  # a concrete shaper: on the host (D57)
+    return jnp.asarray(_vibration_at_pole(x, pole(omega, zeta, xp), xp))
 
 
 @functools.partial(jax.jit, static_argnames=("chunk_size", "n_devices"))

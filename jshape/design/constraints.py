@@ -70,6 +70,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import _kernels as K
+from .. import validation as _v
 from ..types import Shaper, pytree_dataclass
 
 TWO_PI = 2.0 * math.pi
@@ -110,10 +111,8 @@ def mode_pole(ratio, zeta, r=1.0):
     ``zeta`` its damping ratio, ``r`` the actual/modelled frequency ratio; all
     broadcast (NumPy or JAX arrays).  Concrete arguments give a NumPy array (no eager XLA program per
     operation), traced ones a JAX array."""
-    if not any(isinstance(v, jax.core.Tracer) for v in (ratio, zeta, r)):  # concrete: host arithmetic (D57)
-        w = TWO_PI * np.asarray(r, dtype=float) * np.asarray(ratio, dtype=float)
-        zeta = np.asarray(zeta, dtype=float)
-        return w * zeta + 1j * (w * np.sqrt(1.0 - zeta**2))
+    if not _v.is_traced((ratio, zeta, r)):  # concrete: host arithmetic (D57)
+        return K.pole(TWO_PI * np.asarray(r, dtype=float) * np.asarray(ratio, dtype=float), zeta, np)
     w = TWO_PI * r * ratio
     zeta = jnp.asarray(zeta, dtype=float)
     return jax.lax.complex(jnp.asarray(w * zeta, dtype=float), jnp.asarray(w * jnp.sqrt(1.0 - zeta**2), dtype=float))
