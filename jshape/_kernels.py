@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 
 import jax
 import jax.numpy as jnp
@@ -107,6 +108,35 @@ def cexp(z):
     return jax.lax.complex(e * c, e * s)
 
 
+def reciprocal(z):
+    """1 / z of complex ``z`` by one real division (XLA's complex division is the general, slower one)."""
+    x, y = jnp.real(z), jnp.imag(z)
+    m = 1.0 / (x * x + y * y)
+    return jax.lax.complex(x * m, -y * m)
+
+
+def phi1_pair(x, y1, y2):
+    """(phi1(x + i y1), phi1(x + i y2)): :func:`phi1`'s formula for two arguments that share their real part.
+
+    expm1(x + iy) = expm1(x) (1 - 2 s^2) - 2 s^2 + 2i e^x s c with (s, c) = :func:`sincos` (y/2): one real
+    exponential pair for both and no XLA ``sin``/``cos`` (D59: the command optimiser's exact scores, 3.5x faster
+    than two :func:`phi1`); the series below |z| = 1e-4 as in :func:`phi1`.  Same accuracy (a few ulp; tests
+    compare it with :func:`phi1`).
+    """
+    ex, em = jnp.exp(x), jnp.expm1(x)
+
+    def one(y):
+        s, c = sincos(0.5 * y)
+        s2 = s * s
+        z = jax.lax.complex(x, y)
+        small = x * x + y * y < _SERIES**2
+        em1 = jax.lax.complex(em * (1.0 - 2.0 * s2) - 2.0 * s2, ex * (2.0 * s * c))
+        series = 1.0 + z * (0.5 + z * (1.0 / 6.0 + z / 24.0))
+        return jnp.where(small, series, em1 * reciprocal(jnp.where(small, jnp.ones_like(z), z)))
+
+    return one(y1), one(y2)
+
+
 def vibration_at_pole(x, lam, xp=jnp):
     """Eq. 2.6 at the pole ``lam``: exp(-Re(lam) tau) |P(lam)| / |distance| for any move ``x``.
 
@@ -150,14 +180,26 @@ class BandSpec:
     def grid(self):
         return jnp.linspace(self.window[0], self.window[1], self.n_grid)
 
+    @property
+    def bisections(self):
+        return grid_bisections(self.window, self.n_grid)
 
-def refine_crossing(V, vtol, inside, outside):
+
+def grid_bisections(window, n_grid):
+    """Bisection steps that shrink one step of the scan grid below 2**-56 (a quarter ulp at r = 0.25): 45 for the
+    default 8001 points on [0, 2] instead of the generic 60 -- every bracket the scans refine is one grid step
+    wide, and further halvings only repeat an endpoint (D59)."""
+    step = (float(window[1]) - float(window[0])) / (int(n_grid) - 1)
+    return max(1, min(_BISECTIONS, math.ceil(math.log2(step) + 56)))
+
+
+def refine_crossing(V, vtol, inside, outside, bisections=_BISECTIONS):
     """Crossing of V = vtol between ``inside`` (V <= vtol) and ``outside``, with the IFT gradient.
 
-    60 bisection steps (below 1e-15), then one Newton step with the bisection
-    result and the slope held constant: its value is the root to round-off and
-    its derivative is -(dV/dtheta)/(dV/dr), the implicit-function theorem at the
-    edge, in forward and reverse mode (docs/decisions.md D3).
+    ``bisections`` steps (60 by default, below 1e-15 from any bracket in [0, 2]; the grid scans pass
+    :func:`grid_bisections`), then one Newton step with the bisection result and the slope held constant: its
+    value is the root to round-off and its derivative is -(dV/dtheta)/(dV/dr), the implicit-function theorem at
+    the edge, in forward and reverse mode (docs/decisions.md D3).
     """
     inside = jax.lax.stop_gradient(inside)
     outside = jax.lax.stop_gradient(outside)
@@ -168,7 +210,7 @@ def refine_crossing(V, vtol, inside, outside):
         above = jax.lax.stop_gradient(V(m)) > vtol
         return jnp.where(above, a, m), jnp.where(above, m, b)
 
-    a, b = jax.lax.fori_loop(0, _BISECTIONS, body, (inside, outside))
+    a, b = jax.lax.fori_loop(0, bisections, body, (inside, outside))
     r0 = jax.lax.stop_gradient(0.5 * (a + b))
     v0, slope = jax.jvp(V, (r0,), (jnp.ones_like(r0),))
     slope = jax.lax.stop_gradient(slope)
@@ -200,7 +242,7 @@ def edges(x, omega, zeta, vtol, spec):
     inside = jnp.stack([jnp.where(nxt <= 1.0, nxt, 1.0), jnp.where(prev >= 1.0, prev, 1.0)])
     outside = jnp.stack([r[k], r[j]])
     # one vmapped refinement for both edges (one copy of the kernel to compile)
-    roots = jax.vmap(lambda i, o: refine_crossing(V, vtol, i, o))(inside, outside)
+    roots = jax.vmap(lambda i, o: refine_crossing(V, vtol, i, o, spec.bisections))(inside, outside)
     lo = jnp.where(jnp.any(bad_l), roots[0], spec.window[0])
     hi = jnp.where(jnp.any(bad_r), roots[1], spec.window[1])
     lo = jnp.where(ok_model, lo, 1.0)
@@ -224,7 +266,7 @@ def total_measure(x, omega, zeta, vtol, spec):
     ok_a = ok[idx]
     inside = jnp.where(ok_a, a, b)
     outside = jnp.where(ok_a, b, a)
-    roots = jax.vmap(lambda i, o: refine_crossing(V, vtol, i, o))(inside, outside)
+    roots = jax.vmap(lambda i, o: refine_crossing(V, vtol, i, o, spec.bisections))(inside, outside)
     part = jnp.where(ok_a, roots - a, b - roots)
     return full + jnp.sum(jnp.where(valid, part, 0.0))
 

@@ -90,7 +90,7 @@ def simulate(cmd, omega, zeta, t_end, n_eval=400):
     t_all, x_all, xd_all = [], [], []
     state = [0.0, 0.0]
     for a, b in zip(edges[:-1], edges[1:]):  # integrate segment by segment (velocity jumps at the edges)
-        if b <= a:
+        if b - a <= 1e-12 * t_end:  # empty, or a round-off sliver between a command's end and t_end
             continue
         te = np.linspace(a, b, max(3, int(n_eval * (b - a) / t_end)))
         sol = solve_ivp(f, (a, b), state, t_eval=te, rtol=1e-10, atol=1e-12, method="DOP853")

@@ -114,15 +114,17 @@ def _segment_transform(durations, Lk, L2, L3, lam):
     exp(lam d), segment k contributes
     exp(lam s_k) [L_k phi1(lam d) - (L2 lam + L3 R) phi1((lam - iR) d) / (lam + iR)];
     the only pole, lam = -iR, is off the positive-frequency axis.  ``lam`` [M] -> P [M].
-    The exact scoring's transform (:func:`jshape._kernels.phi1`, a few ulp); the optimiser's surrogate is
-    :func:`_surrogate_transform`.
+    The exact scoring's transform: both phi1 from :func:`jshape._kernels.phi1_pair` (D8's cancellation-free
+    formula, a few ulp, with one real exponential pair and polynomial sin/cos for the two; D59), the start
+    factors from :func:`jshape._kernels.cexp`; the optimiser's surrogate is :func:`_surrogate_transform`.
     """
     d = durations
     starts = jnp.cumsum(d) - d
     R = 2 * jnp.pi / d
     lam = lam[:, None]
-    seg = Lk * K.phi1(lam * d) - (L2 * lam + L3 * R) * K.phi1((lam - 1j * R) * d) / (lam + 1j * R)
-    return jnp.sum(jnp.exp(lam * starts) * seg, axis=-1)
+    f1, f2 = K.phi1_pair(jnp.real(lam) * d, jnp.imag(lam) * d, (jnp.imag(lam) - R) * d)
+    seg = Lk * f1 - (L2 * lam + L3 * R) * f2 * K.reciprocal(lam + 1j * R)
+    return jnp.sum(K.cexp(lam * starts) * seg, axis=-1)
 
 
 def _phi1_series(z):
@@ -135,10 +137,11 @@ def _dphi1_series(z):
 
 def _phi1_pair(z, em1):
     """phi1(z) and phi1'(z) = (e^z - phi1(z)) / z from e^z - 1 = ``em1``, 7-term series below |z| = 0.01."""
-    small = jnp.abs(z) < 0.01
-    zs = jnp.where(small, jnp.ones_like(z), z)
-    f = em1 / zs
-    return jnp.where(small, _phi1_series(z), f), jnp.where(small, _dphi1_series(z), (em1 + 1.0 - f) / zs)
+    x, y = jnp.real(z), jnp.imag(z)
+    small = x * x + y * y < 1e-4
+    iz = K.reciprocal(jnp.where(small, jnp.ones_like(z), z))
+    f = em1 * iz
+    return jnp.where(small, _phi1_series(z), f), jnp.where(small, _dphi1_series(z), (em1 + 1.0 - f) * iz)
 
 
 def _surrogate_parts(d, Lk, L2, L3, lam):
@@ -150,7 +153,7 @@ def _surrogate_parts(d, Lk, L2, L3, lam):
     E = jnp.concatenate([jnp.ones_like(ez[:, :1]), jnp.cumprod(ez[:, :-1], axis=-1)], axis=-1)  # exp(lam s_k)
     f1, f1p = _phi1_pair(z1, ez - 1.0)
     f2, f2p = _phi1_pair((L - 1j * R) * d, ez - 1.0)
-    q = 1.0 / (L + 1j * R)
+    q = K.reciprocal(L + 1j * R)
     c = L2 * L + L3 * R
     Es = E * (Lk * f1 - c * f2 * q)
     return s, R, L, E, f1, f1p, f2 * q, f2p * q, q, c, Es
@@ -275,7 +278,7 @@ def _layout(p, tau_seg, joint, cont, distance, omega, zeta, mask):
 
 def _shaper_factor(sh_amp, sh_time, lam):
     """|P_shaper(lam)| exp(-Re(lam) T_shaper) / |sum A| (eq. 2.6 for the shaper), vectorised over lam."""
-    P = jnp.sum(sh_amp * jnp.exp(lam[:, None] * sh_time), axis=-1)
+    P = jnp.sum(sh_amp * K.cexp(lam[:, None] * sh_time), axis=-1)
     return jnp.abs(P) * jnp.exp(-jnp.real(lam) * jnp.max(sh_time)) / jnp.abs(jnp.sum(sh_amp))
 
 
@@ -382,7 +385,8 @@ def _one_scan(Vc, vtol, window, n_grid):
     inside = jnp.concatenate([jnp.stack([jnp.where(nxt <= 1.0, nxt, 1.0), jnp.where(prev >= 1.0, prev, 1.0)]),
                               jnp.where(ok_a, a, b)])
     outside = jnp.concatenate([jnp.stack([r[k], r[j]]), jnp.where(ok_a, b, a)])
-    roots = jax.vmap(lambda i, o: K.refine_crossing(V1, vtol, i, o))(inside, outside)
+    nb = K.grid_bisections(window, n_grid)
+    roots = jax.vmap(lambda i, o: K.refine_crossing(V1, vtol, i, o, nb))(inside, outside)
     lo = jnp.where(jnp.any(bad_l), roots[0], window[0])
     hi = jnp.where(jnp.any(bad_r), roots[1], window[1])
     lo = jnp.where(ok_model, lo, 1.0)
@@ -908,6 +912,11 @@ def _optimize(durations, omega, zeta, vtol, kind, max_segments, on_fail, name, *
     if np.any(taus <= T_sh):
         raise ValueError(f"duration={float(taus.min())!r} is invalid with this shaper: allowed range is duration > "
                          f"{T_sh!r} (the shaper's duration)")
+    phase = float(omega) * float(window[1]) * float(taus.max())  # the largest phase lam t the kernels meet
+    if phase > K.SINCOS_MAX:
+        raise ValueError(f"duration={float(taus.max())!r} is invalid at omega={float(omega)!r} and window={window!r}: "
+                         f"allowed is omega * window[1] * duration <= {K.SINCOS_MAX:g} rad (the range of the "
+                         f"kernels' polynomial sin/cos, D58)")
     if np.size(monotone) not in (1, taus.size):
         raise ValueError(f"monotone has {np.size(monotone)} values: allowed is one bool or one per duration "
                          f"({taus.size})")
