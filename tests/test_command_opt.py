@@ -194,6 +194,7 @@ def test_shaper_option_generalises_the_hybrid_shaper():
     (dict(monotone=[True, False]), "monotone"), (dict(steps=1), "steps"), (dict(window=(1.1, 2.0)), "window"),
     (dict(shaper=jshape.Shaper(np.array([1.0, -1.0]), np.array([0.0, 1.0]))), "shaper"),
     (dict(distance=0.0), "distance"), (dict(max_deflection=0.0), "max_deflection"),
+    (dict(duration=6e5), r"omega \* window\[1\] \* duration <= 1e\+06 rad"),  # the polynomial sin/cos range (D59)
 ])
 def test_bad_input_raises_naming_the_parameter(kwargs, name):
     args = dict(duration=Td, omega=1.0, zeta=0.0, vtol=0.05, kind="symmetric")
