@@ -193,13 +193,14 @@ def grid_bisections(window, n_grid):
     return max(1, min(_BISECTIONS, math.ceil(math.log2(step) + 56)))
 
 
-def refine_crossing(V, vtol, inside, outside, bisections=_BISECTIONS):
+def refine_crossing(V, vtol, inside, outside, bisections=_BISECTIONS, newton=True):
     """Crossing of V = vtol between ``inside`` (V <= vtol) and ``outside``, with the IFT gradient.
 
     ``bisections`` steps (60 by default, below 1e-15 from any bracket in [0, 2]; the grid scans pass
     :func:`grid_bisections`), then one Newton step with the bisection result and the slope held constant: its
     value is the root to round-off and its derivative is -(dV/dtheta)/(dV/dr), the implicit-function theorem at
-    the edge, in forward and reverse mode (docs/decisions.md D3).
+    the edge, in forward and reverse mode (docs/decisions.md D3).  ``newton=False``: the bisection's midpoint,
+    no derivative (for value-only kernels; one copy of V and its JVP less to compile).
     """
     inside = jax.lax.stop_gradient(inside)
     outside = jax.lax.stop_gradient(outside)
@@ -212,6 +213,8 @@ def refine_crossing(V, vtol, inside, outside, bisections=_BISECTIONS):
 
     a, b = jax.lax.fori_loop(0, bisections, body, (inside, outside))
     r0 = jax.lax.stop_gradient(0.5 * (a + b))
+    if not newton:
+        return r0
     v0, slope = jax.jvp(V, (r0,), (jnp.ones_like(r0),))
     slope = jax.lax.stop_gradient(slope)
     safe = jnp.where(slope == 0, 1.0, slope)

@@ -360,7 +360,10 @@ def _one_scan(Vc, vtol, window, n_grid):
     The rules of :func:`jshape._kernels.edges` and :func:`jshape._kernels.total_measure` (the scan behind
     :func:`jshape.insensitivity`: a hump within ``_HUMP_TOL`` touches, every crossing refined by
     :func:`jshape._kernels.refine_crossing`), sharing the grid values and one vmapped refinement instead of
-    scanning twice.  ``Vc`` maps an array of ratios r to V(r).
+    scanning twice.  ``Vc`` maps an array of ratios r to V(r).  Values only: the search kernel's scores carry
+    no derivative (the traced scores are :func:`jshape._kernels.insensitivity_value`), so the refinement ends
+    with its bisection (one grid step halved below a quarter ulp) and skips the Newton step and its JVP, one
+    copy of the transform less to compile (D59; the scores equal :func:`jshape.insensitivity` to ~1e-15).
     """
     r = jnp.linspace(window[0], window[1], n_grid)
     thresh = vtol * (1.0 + _HUMP_TOL)
@@ -386,7 +389,7 @@ def _one_scan(Vc, vtol, window, n_grid):
                               jnp.where(ok_a, a, b)])
     outside = jnp.concatenate([jnp.stack([r[k], r[j]]), jnp.where(ok_a, b, a)])
     nb = K.grid_bisections(window, n_grid)
-    roots = jax.vmap(lambda i, o: K.refine_crossing(V1, vtol, i, o, nb))(inside, outside)
+    roots = jax.vmap(lambda i, o: K.refine_crossing(V1, vtol, i, o, nb, newton=False))(inside, outside)
     lo = jnp.where(jnp.any(bad_l), roots[0], window[0])
     hi = jnp.where(jnp.any(bad_r), roots[1], window[1])
     lo = jnp.where(ok_model, lo, 1.0)
