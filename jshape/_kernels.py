@@ -119,9 +119,9 @@ def phi1_pair(x, y1, y2):
     """(phi1(x + i y1), phi1(x + i y2)): :func:`phi1`'s formula for two arguments that share their real part.
 
     expm1(x + iy) = expm1(x) (1 - 2 s^2) - 2 s^2 + 2i e^x s c with (s, c) = :func:`sincos` (y/2): one real
-    exponential pair for both and no XLA ``sin``/``cos`` (D59: the command optimiser's exact scores, 3.5x faster
-    than two :func:`phi1`); the series below |z| = 1e-4 as in :func:`phi1`.  Same accuracy (a few ulp; tests
-    compare it with :func:`phi1`).
+    exponential pair for both and no XLA ``sin``/``cos`` (D59: with it the command optimiser's exact segment
+    transform is 3.5x faster); the series below |z| = 1e-4 as in :func:`phi1`.  Same accuracy as :func:`phi1`,
+    input by input (tests/test_fast_kernels.py, against extended precision).  Needs |y| <= SINCOS_MAX.
     """
     ex, em = jnp.exp(x), jnp.expm1(x)
 
