@@ -115,13 +115,15 @@ def reciprocal(z):
     return jax.lax.complex(x * m, -y * m)
 
 
-def phi1_pair(x, y1, y2):
-    """(phi1(x + i y1), phi1(x + i y2)): :func:`phi1`'s formula for two arguments that share their real part.
+def phi1_shared(x, *ys):
+    """(phi1(x + i y) for y in ``ys``): :func:`phi1`'s formula for arguments that share their real part.
 
     expm1(x + iy) = expm1(x) (1 - 2 s^2) - 2 s^2 + 2i e^x s c with (s, c) = :func:`sincos` (y/2): one real
-    exponential pair for both and no XLA ``sin``/``cos`` (D59: with it the command optimiser's exact segment
-    transform is 3.5x faster); the series below |z| = 1e-4 as in :func:`phi1`.  Same accuracy as :func:`phi1`,
-    input by input (tests/test_fast_kernels.py, against extended precision).  Needs |y| <= SINCOS_MAX.
+    exponential pair for all of them and no XLA ``sin``/``cos`` (D59: a segment's phi1 terms, lam d and
+    (lam +- iR) d, share Re(lam) d; the segment transforms become 2.5-3.5x faster); the series below |z| = 1e-4 as
+    in :func:`phi1`.  Same accuracy as :func:`phi1`, input by input (tests/test_fast_kernels.py, against extended
+    precision); for |y| beyond :data:`SINCOS_MAX` the error grows like a few ulp of y, the conditioning of the
+    phase itself.
     """
     ex, em = jnp.exp(x), jnp.expm1(x)
 
@@ -134,7 +136,7 @@ def phi1_pair(x, y1, y2):
         series = 1.0 + z * (0.5 + z * (1.0 / 6.0 + z / 24.0))
         return jnp.where(small, series, em1 * reciprocal(jnp.where(small, jnp.ones_like(z), z)))
 
-    return one(y1), one(y2)
+    return tuple(one(y) for y in ys)
 
 
 def vibration_at_pole(x, lam, xp=jnp):

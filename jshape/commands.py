@@ -16,13 +16,13 @@ segment rate R is handled without a 0/0.
 from __future__ import annotations
 
 import functools
-import math
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _kernels as K
 from ._kernels import phi1
 from .types import Shaper, pytree_dataclass
 from . import validation as _v
@@ -253,13 +253,17 @@ class TrigSegments(_Command):
         return jnp.asarray(xp.sum(dist, axis=-1))
 
     def transform(self, lam):
+        """P(lam) = sum_k e^{lam s_k} int_0^d_k v_k(u) e^{lam u} du in closed form: c0 d phi1(lam d) and the
+        cos/sin parts from d phi1((lam +- iR) d).  The three phi1 share Re(lam) d
+        (:func:`jshape._kernels.phi1_shared`: D8's formula on polynomial sin/cos, D59); e^{lam s_k} is
+        :func:`jshape._kernels.cexp`."""
         lam = jnp.asarray(lam)[..., None]
         d, R = self.durations, self.rates
-        iR = 1j * R
-        e_plus = d * phi1((lam + iR) * d)
-        e_minus = d * phi1((lam - iR) * d)
-        seg = self.c0 * d * phi1(lam * d) + self.c1 * 0.5 * (e_plus + e_minus) + self.c2 * (e_plus - e_minus) / 2j
-        return jnp.sum(jnp.exp(lam * self.starts) * seg, axis=-1)
+        y = jnp.imag(lam)
+        f0, fp, fm = K.phi1_shared(jnp.real(lam) * d, y * d, (y + R) * d, (y - R) * d)
+        e_plus, e_minus = d * fp, d * fm
+        seg = self.c0 * d * f0 + self.c1 * 0.5 * (e_plus + e_minus) + self.c2 * (e_plus - e_minus) * (-0.5j)
+        return jnp.sum(K.cexp(lam * self.starts) * seg, axis=-1)
 
     def _local(self, t):
         t = _as_float(t)[..., None]
@@ -285,62 +289,6 @@ class TrigSegments(_Command):
         R = self.rates
         a = -self.c1 * R * jnp.sin(R * uc) + self.c2 * R * jnp.cos(R * uc)
         return jnp.sum(jnp.where(inside, a, 0.0), axis=-1)
-
-    def _uniform_surface(self, w0, dw, zetas, n, block, zeta_batch):
-        """V on the uniform grid omega_k = w0 + k dw (k < n) for each zeta (:func:`jshape.sensitivity_surface`)."""
-        return _trig_uniform_surface(self, w0, dw, zetas, n, block, zeta_batch)
-
-
-_SURFACE_SERIES = 1e-3  # |mu d| below this: the 5-term series of d phi1(mu d) (truncation < 2e-18)
-
-
-@functools.partial(jax.jit, static_argnames=("n", "block", "zeta_batch"))
-def _trig_uniform_surface(tr, w0, dw, zetas, n, block, zeta_batch):
-    """Residual vibration of trigonometric segments on a uniform omega grid: factorised boundary exponentials.
-
-    Segment k's integral is a sum of three terms int_0^d e^{mu u} du e^{lam s_k}, mu = lam, lam + iR, lam - iR,
-    each (e^{lam (s_k + d_k)} e^{i m R d_k} - e^{lam s_k}) / mu: only the exponentials at the 2K segment
-    boundaries are needed, and with the e^{-Re(lam) tau} of eq. 2.6 folded in (exp(omega g), g = c t - zeta
-    tau, c = zeta + i sqrt(1 - zeta^2), modulus <= 1) they factorise on the grid like the shaper kernel's
-    (D7): exp(omega_(a B + b) g) = exp(omega_(a B) g) exp(omega_b g), 2 sqrt(n) exponentials per boundary
-    instead of n.  Where |mu d| < 1e-3 (an undamped mode at a segment's rate) the 0/0-free series
-    d (1 + z/2 + z^2/6 + z^3/24 + z^4/120), z = mu d, replaces the difference quotient.  No transcendental
-    per grid point remains: products, three complex divisions per segment.
-    """
-    starts, d, R = tr.starts, tr.durations, tr.rates
-    c0, c1, c2 = tr.c0, tr.c1, tr.c2
-    K = d.shape[-1]
-    tau = starts[-1] + d[-1]
-    times = jnp.concatenate([starts, starts + d])
-    dist = jnp.sum(c0 * d + c1 * _sin_over(R, d) + c2 * _one_minus_cos_over(R, d))
-    a_count = -(-n // block)
-    a_w = w0 + jnp.arange(a_count) * (block * dw)
-    b_w = jnp.arange(block) * dw
-    omegas = w0 + jnp.arange(n) * dw
-    rot = jnp.exp(1j * R * d)
-    modes = ((c0 + 0j, 0.0, jnp.ones_like(rot)), (0.5 * (c1 - 1j * c2), 1.0, rot),
-             (0.5 * (c1 + 1j * c2), -1.0, jnp.conj(rot)))
-
-    def one(z):
-        c = jax.lax.complex(z, jnp.sqrt(1.0 - z * z))
-        g = c * times - z * tau
-        E = (jnp.exp(a_w[:, None, None] * g) * jnp.exp(b_w[None, :, None] * g)).reshape(-1, 2 * K)[:n]
-        Es, Ee = E[:, :K], E[:, K:]
-        lam = (omegas * c)[:, None]
-        P = 0.0
-        lr, li = jnp.real(lam), jnp.imag(lam)
-        for coef, m, r in modes:
-            mi = li + m * R
-            m2 = lr * lr + mi * mi
-            small = m2 * (d * d) < _SURFACE_SERIES**2
-            rm2 = 1.0 / jnp.where(small, 1.0, m2)
-            inv = jax.lax.complex(lr * rm2, -mi * rm2)  # 1 / mu by one real division (no complex division)
-            q = jax.lax.complex(lr, mi) * d
-            ser = Es * d * (1.0 + q * (0.5 + q * (1.0 / 6.0 + q * (1.0 / 24.0 + q / 120.0))))
-            P = P + coef * jnp.where(small, ser, (Ee * r - Es) * inv)
-        return jnp.abs(jnp.sum(P, axis=-1)) / jnp.abs(dist)
-
-    return jax.lax.map(one, zetas, batch_size=zeta_batch)
 
 
 def cprvpr_excursions(distance, duration, omega, zeta=0.0):
@@ -659,8 +607,6 @@ class Segmented(_Command):
     def acceleration(self, t):
         return _seg_call(self, "acceleration", t)
 
-    def _uniform_surface(self, w0, dw, zetas, n, block, zeta_batch):
-        return self.trig._uniform_surface(w0, dw, zetas, n, block, zeta_batch)
 
     # ---------------------------------------------------------------- exact extrema
     def _amplitude(self):
@@ -774,10 +720,11 @@ class Segmented(_Command):
         tt = t[..., None]
         u = jnp.clip(tt - tr.starts, 0.0, tr.durations)
         R = tr.rates
-        e_plus = u * phi1((nu + 1j * R) * u)
-        e_minus = u * phi1((nu - 1j * R) * u)
-        seg = tr.c0 * u * phi1(nu * u) + tr.c1 * 0.5 * (e_plus + e_minus) + tr.c2 * (e_plus - e_minus) / 2j
-        q = jnp.sum(jnp.exp(nu * tr.starts) * seg, axis=-1)
+        y = -wd * u  # Im(nu u); the three phi1 share Re(nu u) = zeta omega u (D59)
+        f0, fp, fm = K.phi1_shared(z * w * u, y, y + R * u, y - R * u)
+        e_plus, e_minus = u * fp, u * fm
+        seg = tr.c0 * u * f0 + tr.c1 * 0.5 * (e_plus + e_minus) + tr.c2 * (e_plus - e_minus) * (-0.5j)
+        q = jnp.sum(K.cexp(nu * tr.starts) * seg, axis=-1)
         return -jnp.imag(mu * jnp.exp(mu * t) * q) / wd
 
     def max_deflection(self, omega, zeta=0.0, n=2001):

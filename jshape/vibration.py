@@ -94,6 +94,30 @@ def _evaluate(x, w_flat, z_flat, chunk_size, n_devices):
     return out.reshape(-1)[:n]
 
 
+@jax.jit
+def _evaluate_block(x, w, z):
+    """V at one block of (omega, zeta) pairs, a top-level program (:func:`_evaluate_host`)."""
+    return jax.vmap(lambda l: _vibration_at_pole(x, l))(pole(w, z))
+
+
+def _evaluate_host(x, w_flat, z_flat, chunk_size):
+    """:func:`_evaluate` for concrete arguments: the chunks are separate calls of one compiled block program.
+
+    XLA's CPU backend spreads a large fusion over the cores only at the top level of a program, not inside a
+    loop's body, so the ``lax.map`` of :func:`_evaluate` ran its chunks on one core (measured: a 64 x 4096
+    M-CPRVPR4 surface 109 ms in 4 chunks, CPU/wall 1.0, vs 55 ms in one, CPU/wall 1.9; D59).  Here each chunk
+    is a call (the last one padded, so every call has the same shape and one program serves them all):
+    bounded memory and both cores.
+    """
+    n = w_flat.shape[0]
+    size = min(chunk_size, n)
+    m = -(-n // size) * size
+    w = np.concatenate([w_flat, np.full(m - n, w_flat[0])])
+    z = np.concatenate([z_flat, np.full(m - n, z_flat[0])])
+    out = [_evaluate_block(x, w[i:i + size], z[i:i + size]) for i in range(0, m, size)]
+    return np.concatenate([np.asarray(o) for o in out])[:n]
+
+
 @functools.partial(jax.jit, static_argnames=("n", "block", "zeta_batch"))
 def _evaluate_uniform(shaper, w0, dw, zetas, n, block, zeta_batch):
     """V of an impulse shaper on the uniform grid omega_k = w0 + k dw, k < n, for each zeta.
@@ -161,12 +185,9 @@ def sensitivity_surface(x, omegas, zetas, *, chunk_size=65536, shard=False):
         # measured 6.3 ms per 64 x 4096 ZVDDD surface with 1 per step, 11.7 ms with all 64 at once
         zeta_batch = max(1, min(z.shape[0], chunk_size // n, 8192 // n))
         return _evaluate_uniform(x, uniform[0], uniform[1], z, n, block, zeta_batch)
-    if nd == 1 and hasattr(x, "_uniform_surface") and jnp.ndim(x.durations) == 1:
-        grid = _uniform_grid(omegas)
-        if grid is not None:  # segment commands: factorised boundary exponentials (jshape.commands)
-            n = w.shape[0]
-            zeta_batch = max(1, min(z.shape[0], chunk_size // n, 8192 // n))
-            return x._uniform_surface(grid[0], grid[1], z, n, max(8, int(math.sqrt(n))), zeta_batch)
+    if nd == 1 and not _v.is_traced((x, omegas, zetas)):
+        ww, zz = np.broadcast_arrays(np.asarray(w)[None, :], np.asarray(z)[:, None])
+        return jnp.asarray(_evaluate_host(x, ww.reshape(-1), zz.reshape(-1), chunk_size).reshape(ww.shape))
     ww, zz = jnp.broadcast_arrays(w[None, :], z[:, None])
     chunk_size = min(chunk_size, -(-ww.size // nd))
     return _evaluate(x, ww.reshape(-1), zz.reshape(-1), chunk_size, nd).reshape(ww.shape)

@@ -54,7 +54,7 @@ def test_surrogate_transform_value_and_gradient(seed, K_, zeta):
     got = np.asarray(jax.jit(C._surrogate_transform)(*(jnp.asarray(a) for a in (d, Lk, L2, L3, lam))))
     want = _numpy_transform(d, Lk, L2, L3, lam)
     np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-12 * np.max(np.abs(want)))
-    # the exact scoring's transform (phi1_pair, D59) to the quadrature's own accuracy
+    # the exact scoring's transform (phi1_shared, D59) to the quadrature's own accuracy
     exact = np.asarray(jax.jit(C._segment_transform)(*(jnp.asarray(a) for a in (d, Lk, L2, L3, lam))))
     np.testing.assert_allclose(exact, want, rtol=1e-12, atol=1e-13 * np.max(np.abs(want)))
 
@@ -92,8 +92,8 @@ def _phi1_longdouble(z):
     return np.where(np.abs(z) < 1e-3, series, (np.exp(zs) - 1) / zs)
 
 
-def test_phi1_pair_matches_extended_precision_and_its_derivative():
-    """K.phi1_pair (two phi1 sharing a real part, from one exp/expm1 and polynomial sin/cos) against phi1 in
+def test_phi1_shared_matches_extended_precision_and_its_derivative():
+    """K.phi1_shared (phi1 of arguments sharing a real part, from one exp/expm1 and polynomial sin/cos) against phi1 in
     extended precision, across the series switch at |z| = 1e-4, at y = 2 pi k (the second phi1 of a segment at its
     own rate) and for |y| up to 1e3; its x-derivative against phi1'(z) = (e^z - phi1(z)) / z."""
     rng = np.random.default_rng(3)
@@ -102,7 +102,7 @@ def test_phi1_pair_matches_extended_precision_and_its_derivative():
     y1 = np.concatenate([rng.uniform(-1e3, 1e3, n), rng.uniform(-2e-4, 2e-4, n), 2 * np.pi * np.arange(8)])
     y2 = np.concatenate([rng.uniform(-40, 40, n), 2 * np.pi * rng.integers(-5, 5, n) + rng.uniform(-1e-3, 1e-3, n),
                          np.zeros(8)])
-    f1, f2 = (np.asarray(a) for a in jax.jit(K.phi1_pair)(*(jnp.asarray(a) for a in (x, y1, y2))))
+    f1, f2 = (np.asarray(a) for a in jax.jit(K.phi1_shared)(*(jnp.asarray(a) for a in (x, y1, y2))))
     for got, y in ((f1, y1), (f2, y2)):
         want = _phi1_longdouble(x + 1j * np.asarray(y, np.longdouble)).astype(complex)
         err = np.abs(got - want) / np.abs(want)
@@ -111,7 +111,7 @@ def test_phi1_pair_matches_extended_precision_and_its_derivative():
         ref = np.abs(np.asarray(jax.jit(K.phi1)(jnp.asarray(x + 1j * y))) - want) / np.abs(want)
         assert np.all(err <= 1.2 * ref + 2e-15), np.max(err - 1.2 * ref)
         assert np.max(err) <= 1e-14
-    dx = jax.jit(jax.vmap(jax.jacfwd(lambda x, y: K.phi1_pair(x, y, y)[0].real)))(jnp.asarray(x[:n]),
+    dx = jax.jit(jax.vmap(jax.jacfwd(lambda x, y: K.phi1_shared(x, y)[0].real)))(jnp.asarray(x[:n]),
                                                                                    jnp.asarray(y1[:n] * 1e-2))
     z = x[:n] + 1j * y1[:n] * 1e-2
     want = (np.exp(z) - _phi1_longdouble(z).astype(complex)) / z

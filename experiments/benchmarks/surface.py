@@ -29,8 +29,10 @@ variants (not part of jshape, to find where the time goes)
     2 sqrt(n) x J exponentials and a batched complex matrix product replace
     n x J exponentials (exact to rounding; needs a linspace grid); the same
     in NumPy; for the command, ``jit expm1-phi1``: the direct segment transform
-    with the expm1 identity (jshape's own surface kernel for segment commands on
-    a uniform grid now uses factorised boundary exponentials instead, D36).
+    with the expm1 identity and XLA's sin/cos (jshape's own segment transform now
+    takes the same identity on polynomial sin/cos, its three phi1 sharing one real
+    exponential, and evaluates the surface in separately dispatched chunks that
+    use both cores, D59; the factorised boundary exponentials of D36 are retired).
 
 Prints medians over ``--repeats`` runs, each implementation's ratio to NumPy
 and its max abs difference from NumPy.  Usage::
@@ -356,7 +358,7 @@ def main(argv=None):
     print("\nratios are numpy median / implementation median (> 1: faster than NumPy); compile/1st = first call minus median")
     print(f"summary: jshape.sensitivity_surface is {ratio_shaper:.2f}x NumPy for ZVDDD (target 5x: "
           f"{'reached' if ratio_shaper >= 5 else 'not reached'}) and {ratio_cmd:.2f}x for M-CPRVPR4 (target 10x: "
-          f"{'reached' if ratio_cmd >= 10 else 'not reached'}; factorised boundary exponentials, D36); "
+          f"{'reached' if ratio_cmd >= 10 else 'not reached'}; D59); "
           f"the factorised-grid formulation reaches {ratio_fact:.1f}x (JAX) / {ratio_fact_np:.1f}x (NumPy) for ZVDDD")
     return 0
 

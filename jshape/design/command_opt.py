@@ -114,7 +114,7 @@ def _segment_transform(durations, Lk, L2, L3, lam):
     exp(lam d), segment k contributes
     exp(lam s_k) [L_k phi1(lam d) - (L2 lam + L3 R) phi1((lam - iR) d) / (lam + iR)];
     the only pole, lam = -iR, is off the positive-frequency axis.  ``lam`` [M] -> P [M].
-    The exact scoring's transform: both phi1 from :func:`jshape._kernels.phi1_pair` (D8's cancellation-free
+    The exact scoring's transform: both phi1 from :func:`jshape._kernels.phi1_shared` (D8's cancellation-free
     formula, a few ulp, with one real exponential pair and polynomial sin/cos for the two; D59), the start
     factors from :func:`jshape._kernels.cexp`; the optimiser's surrogate is :func:`_surrogate_transform`.
     """
@@ -122,7 +122,7 @@ def _segment_transform(durations, Lk, L2, L3, lam):
     starts = jnp.cumsum(d) - d
     R = 2 * jnp.pi / d
     lam = lam[:, None]
-    f1, f2 = K.phi1_pair(jnp.real(lam) * d, jnp.imag(lam) * d, (jnp.imag(lam) - R) * d)
+    f1, f2 = K.phi1_shared(jnp.real(lam) * d, jnp.imag(lam) * d, (jnp.imag(lam) - R) * d)
     seg = Lk * f1 - (L2 * lam + L3 * R) * f2 * K.reciprocal(lam + 1j * R)
     return jnp.sum(K.cexp(lam * starts) * seg, axis=-1)
 
