@@ -103,11 +103,10 @@ def _evaluate_block(x, w, z):
 def _evaluate_host(x, w_flat, z_flat, chunk_size):
     """:func:`_evaluate` for concrete arguments: the chunks are separate calls of one compiled block program.
 
-    XLA's CPU backend spreads a large fusion over the cores only at the top level of a program, not inside a
-    loop's body, so the ``lax.map`` of :func:`_evaluate` ran its chunks on one core (measured: a 64 x 4096
-    M-CPRVPR4 surface 109 ms in 4 chunks, CPU/wall 1.0, vs 55 ms in one, CPU/wall 1.9; D59).  Here each chunk
-    is a call (the last one padded, so every call has the same shape and one program serves them all):
-    bounded memory and both cores.
+    XLA's CPU backend decides per fusion whether to split it over the cores, and inside the ``lax.map`` of
+    :func:`_evaluate` it did not: a 64 x 4096 M-CPRVPR4 surface took 109 ms in 4 chunks at CPU/wall 1.0, the same
+    work as one top-level block 55 ms at CPU/wall 1.9 (D59).  Here each chunk is a top-level call (the last one
+    padded, so every call has the same shape and one program serves them all): bounded memory and both cores.
     """
     n = w_flat.shape[0]
     size = min(chunk_size, n)
