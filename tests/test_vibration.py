@@ -171,3 +171,19 @@ def test_bad_input():
             jshape.residual_vibration(sh, **kwargs)
     with pytest.raises(ValueError, match="shard"):
         jshape.sensitivity_surface(sh, [1.0], [0.0], shard=10**6)
+
+
+def test_host_chunks_and_the_traced_program_agree_for_a_segment_command():
+    """Concrete surfaces run their chunks as separate calls (vibration._evaluate_host, D59), traced ones as one
+    lax.map program: same values, and both equal eq. 2.6 from a Gauss-Legendre quadrature of the velocity."""
+    from test_segmented import numpy_V
+
+    cmd = commands.segmented(1.0, [0.7, 0.5, 0.9], [0.3, 0.2, 0.5], 2 * np.pi, 0.02)
+    w = np.linspace(1.0, 15.0, 301)
+    z = np.array([0.0, 0.02, 0.1])
+    host = np.asarray(jshape.sensitivity_surface(cmd, w, z, chunk_size=100))  # 903 poles: 10 calls, last padded
+    traced = np.asarray(jax.jit(lambda w: jshape.sensitivity_surface(cmd, w, z, chunk_size=100))(w))
+    np.testing.assert_allclose(host, traced, rtol=0, atol=1e-15)
+    for i, zi in enumerate(z):
+        for k in (0, 77, 150, 299):
+            assert abs(host[i, k] - numpy_V(cmd, w[k], zi)) <= 1e-13
