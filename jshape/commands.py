@@ -607,7 +607,6 @@ class Segmented(_Command):
     def acceleration(self, t):
         return _seg_call(self, "acceleration", t)
 
-
     # ---------------------------------------------------------------- exact extrema
     def _amplitude(self):
         return _seg_amplitude(self)
