@@ -101,6 +101,12 @@ def _sincos_jvp(primals, tangents):
     return (s, c), (c * dx, -s * dx)
 
 
+_sincos_rule = sincos
+#: jitted, so a trace meets it as one call, traced once per shape and cached (D59: inlined, its ~40 operations per
+#: use made the public band scans' first call 0.6 s slower)
+sincos = jax.jit(_sincos_rule)
+
+
 def cexp(z):
     """exp(z) of complex ``z`` as exp(Re z) (cos + i sin)(Im z) with :func:`sincos` (|Im z| <= SINCOS_MAX)."""
     s, c = sincos(jnp.imag(z))
@@ -126,17 +132,19 @@ def phi1_shared(x, *ys):
     phase itself.
     """
     ex, em = jnp.exp(x), jnp.expm1(x)
+    return tuple(_phi1_from(x, ex, em, y) for y in ys)
 
-    def one(y):
-        s, c = sincos(0.5 * y)
-        s2 = s * s
-        z = jax.lax.complex(x, y)
-        small = x * x + y * y < _SERIES**2
-        em1 = jax.lax.complex(em * (1.0 - 2.0 * s2) - 2.0 * s2, ex * (2.0 * s * c))
-        series = 1.0 + z * (0.5 + z * (1.0 / 6.0 + z / 24.0))
-        return jnp.where(small, series, em1 * reciprocal(jnp.where(small, jnp.ones_like(z), z)))
 
-    return tuple(one(y) for y in ys)
+@jax.jit  # one call per use in a trace, traced once per shape (see sincos)
+def _phi1_from(x, ex, em, y):
+    """phi1(x + iy) from exp(x) = ``ex`` and expm1(x) = ``em`` (:func:`phi1_shared`)."""
+    s, c = sincos(0.5 * y)
+    s2 = s * s
+    z = jax.lax.complex(x, y)
+    small = x * x + y * y < _SERIES**2
+    em1 = jax.lax.complex(em * (1.0 - 2.0 * s2) - 2.0 * s2, ex * (2.0 * s * c))
+    series = 1.0 + z * (0.5 + z * (1.0 / 6.0 + z / 24.0))
+    return jnp.where(small, series, em1 * reciprocal(jnp.where(small, jnp.ones_like(z), z)))
 
 
 def vibration_at_pole(x, lam, xp=jnp):
