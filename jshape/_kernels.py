@@ -75,13 +75,16 @@ def _horner(coefs, x):
 
 
 @jax.custom_jvp
-def sincos(x):
+def _sincos(x):
     """(sin x, cos x) of real ``x`` from plain arithmetic, so XLA fuses and vectorises it (D58).
 
     XLA's CPU ``sin``/``cos`` (and so complex ``exp``) cost ~12 ns per float64 element on this machine, a
     Cody-Waite reduction by pi/2 and two degree-13/14 polynomials ~3.5 ns.  Accurate to ~1 ulp for
-    ``|x| <= SINCOS_MAX`` (tests/test_fast_kernels.py compares with NumPy); beyond it the reduction loses
-    digits.  The derivative is the exact pair (cos x, -sin x), not the polynomials' own.
+    ``|x| <= SINCOS_MAX``; beyond it the error grows like a few ulp of x, the conditioning of the phase itself
+    (tests/test_fast_kernels.py compares both ranges with NumPy).  The derivative is the exact pair
+    (cos x, -sin x), not the polynomials' own.  Used as :func:`sincos`, its jitted form: a trace meets it as
+    one call, traced once per shape (inlined, its ~40 operations per use made the band scans' first call 0.6 s
+    slower, D59).
     """
     k = jnp.round(x * (2.0 / np.pi))
     r = ((x - k * _PIO2[0]) - k * _PIO2[1]) - k * _PIO2[2]
@@ -94,17 +97,14 @@ def sincos(x):
     return sin, cos
 
 
-@sincos.defjvp
+@_sincos.defjvp
 def _sincos_jvp(primals, tangents):
     (x,), (dx,) = primals, tangents
-    s, c = sincos(x)
+    s, c = _sincos(x)
     return (s, c), (c * dx, -s * dx)
 
 
-_sincos_rule = sincos
-#: jitted, so a trace meets it as one call, traced once per shape and cached (D59: inlined, its ~40 operations per
-#: use made the public band scans' first call 0.6 s slower)
-sincos = jax.jit(_sincos_rule)
+sincos = jax.jit(_sincos)
 
 
 def cexp(z):

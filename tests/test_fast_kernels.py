@@ -27,6 +27,12 @@ def test_sincos_matches_numpy_to_an_ulp():
     np.testing.assert_allclose(np.asarray(ds), np.cos(x) - 2.0 * np.sin(x), rtol=0, atol=1e-15)
     z = x[:500] * 1e-3 + 1j * x[500:1000]
     np.testing.assert_allclose(np.asarray(K.cexp(jnp.asarray(z))), np.exp(z), rtol=1e-15)
+    # beyond SINCOS_MAX (the public segment transforms take any phase): within a few ulp of x, the phase's own
+    # rounding
+    big = np.concatenate([rng.uniform(-10.0**e, 10.0**e, 2000) for e in range(7, 13)])
+    sb, cb = (np.asarray(a) for a in jax.jit(K.sincos)(jnp.asarray(big)))
+    assert np.all(np.abs(sb - np.sin(big)) <= 4 * np.spacing(np.abs(big)) + 4.5e-16)
+    assert np.all(np.abs(cb - np.cos(big)) <= 4 * np.spacing(np.abs(big)) + 4.5e-16)
 
 
 def _numpy_transform(d, Lk, L2, L3, lam, nodes=64):
