@@ -144,6 +144,18 @@ def l0(env, n=5):
     return statistics.median(times)
 
 
+#: JAX's dtype extension, imported by every ``import jax``: 0.7.0 spent ~1 s of CPU registering NumPy ufunc loops
+#: (docs/decisions.md D60), so its import time is printed beside L0 and a later release that regresses shows here.
+ML_DTYPES_CODE = ("import time, numpy; t = time.perf_counter(); import ml_dtypes; "
+                  "print(ml_dtypes.__version__, time.perf_counter() - t)")
+
+
+def ml_dtypes_import(env):
+    p = subprocess.run([sys.executable, "-c", ML_DTYPES_CODE], env=env, capture_output=True, text=True, check=True)
+    version, seconds = p.stdout.split()
+    return version, float(seconds)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tasks", nargs="*", default=list(TASKS))
@@ -161,6 +173,8 @@ def main(argv=None):
     load0 = os.getloadavg()[0]
     L0 = l0(base_env)
     emit(f"L0 = {L0:.2f} s (median of 5 fresh `{L0_CODE}`); load average {load0:.1f} at start")
+    version, seconds = ml_dtypes_import(base_env)
+    emit(f"ml_dtypes {version}: its import takes {seconds:.3f} s of that (0.7.0 took ~1 s, docs/decisions.md D60)")
     emit()
     head = (f"{'task':44s} {'cache':5s} {'wall':>6s} {'xL0':>5s} {'target':>7s} {'import':>6s} {'trace':>6s} "
             f"{'lower':>6s} {'compile':>7s} {'run':>6s}")
