@@ -17,11 +17,13 @@ an export is stale, so CI says when to re-run the script.
 """
 from __future__ import annotations
 
+import contextvars
 import functools
 import hashlib
 import inspect
 import json
 import os
+import re
 from pathlib import Path
 
 import jax
@@ -88,6 +90,58 @@ def manifest():
     return _LOADED["__manifest__"]
 
 
+#: True while jshape runs a shipped export whose program calls no LAPACK routine (see :func:`_lapack_free`).
+_LAPACK_FREE = contextvars.ContextVar("jshape_lapack_free_export", default=False)
+
+
+def _skip_lapack_init_for_lapack_free_exports():
+    """Let a LAPACK-free export skip jaxlib's LAPACK initialisation (docs/decisions.md D61).
+
+    ``jax.export`` initialises jaxlib's CPU LAPACK before it lowers any CPU export
+    (``jax._src.export._export._ensure_backends_initialized``), which imports ``scipy.linalg``: 0.25 s of a
+    fresh process. A program without a LAPACK custom call does not need it, and JAX's own lowering of a linalg
+    op initialises LAPACK when one is met (``jaxlib.lapack.prepare_lapack_call``). The wrapper skips the call
+    only while :data:`_LAPACK_FREE` is set, i.e. inside :func:`_lapack_free`; if JAX renames the hook, nothing
+    is patched and exports pay the initialisation as before.
+    """
+    try:
+        from jax._src.export import _export
+    except ImportError:  # pragma: no cover - a JAX without this module
+        return
+    original = getattr(_export, "_ensure_backends_initialized", None)
+    if original is None or getattr(original, "_jshape", False):
+        return
+
+    def ensure_backends_initialized(platforms):
+        if not _LAPACK_FREE.get():
+            original(platforms)
+
+    ensure_backends_initialized._jshape = True
+    _export._ensure_backends_initialized = ensure_backends_initialized
+
+
+_skip_lapack_init_for_lapack_free_exports()
+
+
+def _lapack_free(fn):
+    """``fn`` (a jitted export) called with :data:`_LAPACK_FREE` set: its first call lowers without LAPACK."""
+    @functools.wraps(fn)
+    def call(*args):
+        token = _LAPACK_FREE.set(True)
+        try:
+            return fn(*args)
+        finally:
+            _LAPACK_FREE.reset(token)
+    return call
+
+
+def custom_call_targets(exported):
+    """The custom-call targets of an export's program (sorted), or None if they cannot be read off its text."""
+    text = exported.mlir_module()
+    found = sorted(set(re.findall(r"stablehlo\.custom_call @([\w.$]+)", text)))
+    return found if found or "custom_call" not in text else None
+
+
 def load(name, sources, compiler_options=None):
     """The exported kernel ``name`` as a jitted callable on flat arrays, or None (stale, missing, not CPU, off)."""
     if name in _LOADED:
@@ -103,6 +157,9 @@ def load(name, sources, compiler_options=None):
                 and entry.get("sources") == source_hash(sources)):
             exp = jax.export.deserialize(bytearray((_DIR / entry["file"]).read_bytes()))
             fn = jax.jit(exp.call, compiler_options=compiler_options) if compiler_options else jax.jit(exp.call)
+            # recorded by the build script from the program's text, re-checked on its bytes
+            if entry.get("custom_calls") == [] and b"lapack" not in exp.mlir_module_serialized:
+                fn = _lapack_free(fn)
     except Exception:  # noqa: BLE001 - an export that cannot be used is only a missed speed-up
         fn = None
     _LOADED[name] = fn
@@ -117,7 +174,7 @@ def write(name, fn, args, sources):
     path.write_bytes(exp.serialize())
     man = manifest()
     man[name] = {"file": path.name, "sources": source_hash(sources), "jax": jax.__version__,
-                 "inputs": [f"{a.dtype}{list(a.shape)}" for a in args]}
+                 "inputs": [f"{a.dtype}{list(a.shape)}" for a in args], "custom_calls": custom_call_targets(exp)}
     _MANIFEST.write_text(json.dumps(man, indent=1, sort_keys=True) + "\n")
     _LOADED.pop(name, None)
     return path

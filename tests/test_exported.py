@@ -97,3 +97,45 @@ def test_command_export_runs_and_reports_what_an_independent_evaluation_measures
     assert float(jshape.residual_vibration(cmd, 4.789, 0.0)) <= 1e-9
     d = np.asarray(cmd.durations)
     assert abs(d.sum() - 1.5 * 2 * np.pi / 4.789) <= 1e-12 and len(d) == res.segments
+
+
+# a fresh process: the smallest shipped export that calls no LAPACK routine runs without jaxlib's LAPACK
+# initialisation (which imports scipy.linalg), and a linear solve afterwards still initialises LAPACK and is right
+LAPACK_FREE = r"""
+import re, sys
+import numpy as np, jax.numpy as jnp
+import jshape
+from jshape import _exported as E
+from jshape.design import command_opt, convex  # noqa: F401  (register their shape-keyed kernels)
+man = E.manifest()
+key = min((k for k, v in man.items() if v.get("custom_calls") == [] and v.get("kernel") in E.KERNELS),
+          key=lambda k: (E._DIR / man[k]["file"]).stat().st_size)
+fn = E.load(key, E.KERNELS[man[key]["kernel"]].sources())
+assert fn is not None
+def arg(s):
+    dtype, shape = re.fullmatch(r"(\w+)\[(.*)\]", s).groups()
+    return np.zeros(tuple(int(n) for n in shape.split(",") if n.strip()), dtype)
+fn(*[arg(s) for s in man[key]["inputs"]])
+assert "scipy.linalg" not in sys.modules, "a LAPACK-free export initialised LAPACK"
+assert np.allclose(jnp.linalg.solve(jnp.asarray([[2.0, 1.0], [1.0, 3.0]]), jnp.asarray([3.0, 5.0])), [0.8, 1.4])
+assert "scipy.linalg" in sys.modules
+print("OK")
+"""
+
+
+def test_lapack_free_exports_skip_the_lapack_initialisation():
+    """D61: the manifest's custom-call list, which decides the skip, is what the program's text says; an export
+    recorded as LAPACK-free runs in a fresh process without importing scipy.linalg, and LAPACK still works after."""
+    import subprocess
+    import sys
+
+    import jax
+
+    man = _exported.manifest()
+    free = [k for k, v in man.items() if v.get("custom_calls") == []]
+    assert free and any(v.get("custom_calls") for v in man.values())
+    for key in free:
+        exp = jax.export.deserialize(bytearray((_exported._DIR / man[key]["file"]).read_bytes()))
+        assert "custom_call" not in exp.mlir_module(), key
+    p = subprocess.run([sys.executable, "-c", LAPACK_FREE], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0 and "OK" in p.stdout, p.stderr[-3000:]
