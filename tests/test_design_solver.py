@@ -295,3 +295,25 @@ def test_ladder_flags_the_branch_end_in_one_pass_like_the_per_element_path():
     ok = np.asarray(one.converged)
     np.testing.assert_array_equal(ok, conv[sub])
     np.testing.assert_allclose(np.asarray(one.times)[ok], np.asarray(lad.times)[sub][ok], atol=1e-12)
+
+
+def test_levenberg_marquardt_step_solves_spd_systems_like_numpy():
+    """D62: lm_solve's written-out Cholesky against numpy.linalg.solve on J^T J + 1e-8 diag (the LM system) for
+    sizes 1..17 and cond(J) up to 1e6: backward error at round-off, forward error within cond(A) eps; an
+    indefinite matrix gives a non-finite answer (lm_solve rejects the step) instead of a silent wrong one."""
+    import jax.numpy as jnp
+
+    solve_spd = jax.jit(S.spd_solve)
+    rng = np.random.default_rng(62)
+    for n in (1, 2, 5, 11, 17):
+        for c in (1.0, 1e3, 1e6):
+            J = rng.standard_normal((n + 3, n)) @ np.diag(np.logspace(0, np.log10(c), n))
+            H = J.T @ J
+            A = H + 1e-8 * np.diag(np.diag(H))
+            b = rng.standard_normal(n)
+            x = np.asarray(solve_spd(jnp.asarray(A), jnp.asarray(b)))
+            ref = np.linalg.solve(A, b)
+            assert np.linalg.norm(A @ x - b) <= 4 * n * 2.2e-16 * np.linalg.norm(A) * np.linalg.norm(x)
+            assert np.linalg.norm(x - ref) <= 10 * n * np.linalg.cond(A) * 2.2e-16 * np.linalg.norm(ref)
+    x = np.asarray(solve_spd(jnp.asarray([[1.0, 2.0], [2.0, 1.0]]), jnp.ones(2)))
+    assert not np.all(np.isfinite(x))

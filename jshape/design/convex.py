@@ -644,11 +644,11 @@ def _reduced_cost_fn(km, y, data, ctx, tgrid):
 
 def _kernel_sources():
     """What the convex path's kernels are built from (an edit to any makes their shipped exports stale)."""
-    from .solver import lm_solve
+    from .solver import lm_solve, spd_solve
 
     return (_kkt_newton_fn, _scan_curves_fn, _reduced_cost_fn, _initial_multipliers, kkt_residual, _parts,
             _curve_values, _split, _n_primal, _fn_curves, convex_blocks, KernelModel, KKTData, C.mode_pole,
-            C.Context, lm_solve)
+            C.Context, lm_solve, spd_solve)
 
 
 #: The KKT Newton, curve scan and reduced-cost kernels: jitted, and exported ahead of time for the argument
@@ -860,6 +860,7 @@ def polish(problem, ctx, times, amps, blocks, *, max_rounds=12, gap=0.0, simplif
         state["iterations"] += it
         a, s, u, h, lz, lsum, nu, kap, lD = _split(y, N, T, Z)
         a, s = a[:n], s[:n]
+        s = s - s[0]  # the first time is 0 by a KKT row, met to ~1e-17: shift it to exactly 0 (V is shift-invariant)
         if width is not None and np.isfinite(res) and res <= _KKT_TOL:
             hw = float(h[0])
             blocks = width[2](hw)

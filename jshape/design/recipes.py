@@ -344,8 +344,8 @@ def _kernel_sources():
     from . import solver as S
 
     return (_solve_lanes, _ladder_lanes, _correct_lanes, P.PaddedProblem, P.closed_anchor, P.FamilySpec,
-            P.family_spec, S.lm_solve, S._continue, S._lerp_ctx, S._implicit, S._valid, S._result, S._to_shaper,
-            S.SolveResult, S.make_context, C.Context, C.Decision, Shaper)
+            P.family_spec, S.lm_solve, S.spd_solve, S._continue, S._lerp_ctx, S._implicit, S._valid, S._result,
+            S._to_shaper, S.SolveResult, S.make_context, C.Context, C.Decision, Shaper)
 
 
 @functools.lru_cache(maxsize=None)

@@ -277,6 +277,35 @@ def _to_shaper(problem, x, omega):
 
 
 # ----------------------------------------------------------------------------- Newton / LM kernel
+def spd_solve(A, b):
+    """x = A^{-1} b for a symmetric positive definite A [n, n] by Cholesky in plain ``jax.numpy`` (decisions D62).
+
+    The Levenberg-Marquardt system J^T J + mu D is SPD, and Cholesky is backward stable on it (Golub & Van Loan
+    4.2), as LAPACK's pivoted LU is.  Written out (``fori_loop`` over the n columns, then the two triangular
+    sweeps) so that the family kernels call no LAPACK routine: a shipped export without LAPACK skips jaxlib's
+    LAPACK initialisation, 0.25 s of a fresh process (D61).  A pivot that is not positive (A numerically
+    singular) gives a non-finite x, which :func:`lm_solve` rejects like a failed step (mu grows).
+    """
+    n = A.shape[-1]
+    idx = jnp.arange(n)
+
+    def column(j, L):  # left-looking: L[:, j] from A[:, j] and the columns before j (L[j, k >= j] is still 0)
+        v = A[:, j] - L @ L[j, :]
+        return L.at[:, j].set(jnp.where(idx >= j, v / jnp.sqrt(v[j]), 0.0))
+
+    L = jax.lax.fori_loop(0, n, column, jnp.zeros_like(A))
+
+    def forward(i, y):  # L y = b
+        return y.at[i].set((b[i] - L[i, :] @ y) / L[i, i])
+
+    def backward(k, x):  # L^T x = y, rows n-1 .. 0
+        i = n - 1 - k
+        return x.at[i].set((y[i] - L[:, i] @ x) / L[i, i])
+
+    y = jax.lax.fori_loop(0, n, forward, jnp.zeros_like(b))
+    return jax.lax.fori_loop(0, n, backward, jnp.zeros_like(b))
+
+
 def lm_solve(F, x0, max_iter=60, tol=_NEWTON_TOL, tol_stall=1e-12):
     """Levenberg-Marquardt on F(x) = 0 from x0 in ``lax.while_loop``; returns (x, max|F|, iterations).
 
@@ -308,7 +337,7 @@ def lm_solve(F, x0, max_iter=60, tol=_NEWTON_TOL, tol_stall=1e-12):
         g = J.T @ r
         dH = jnp.diag(H)
         A = H + mu * jnp.diag(dH + 1e-12 * (1.0 + jnp.max(dH)))
-        dx = -jnp.linalg.solve(A, g)
+        dx = -spd_solve(A, g)
         xn = x + dx
         rn = F(xn)
         ok = jnp.all(jnp.isfinite(rn)) & (cost(rn) < cost(r))
