@@ -170,8 +170,26 @@ def test_row5_square_zvd_at_two_modes():
                 out += [q.real, q.imag]
         return np.asarray(out)
 
+    def jac(x):  # d resid / d(a, t_1..t_4), written out (SciPy's finite differences took 3/4 of this test)
+        a = x[:5]
+        tt = np.concatenate([[0.0], x[5:]])
+        rows = [np.concatenate([np.ones(5), np.zeros(4)])]
+        for ratio, z in modes:
+            lam = poles(ratio, z, 1.0)
+            e = np.exp(lam * tt)
+            for k in (0, 1):
+                da = tt**k * e
+                dt = (a * (k * tt ** max(k - 1, 0) + lam * tt**k) * e)[1:]
+                row = np.concatenate([da, dt])
+                rows += [row.real, row.imag]
+        return np.asarray(rows)
+
     for ratio, z in modes:
         assert np.max(np.abs(resid(np.concatenate([A, t[1:]]))[1:])) <= 1e-9
+    x0 = np.concatenate([A, t[1:]]) + 0.01
+    h = 1e-7
+    fd = np.stack([(resid(x0 + h * e) - resid(x0 - h * e)) / (2 * h) for e in np.eye(9)], 1)
+    np.testing.assert_allclose(jac(x0), fd, atol=1e-6)  # the written-out Jacobian is resid's
     # independent multi-start: SciPy least squares from 150 random ordered seeds with times in [0, 1.6] s (where
     # the short roots are), minimum-duration valid root; and jshape's root, perturbed by 1e-3, comes back to itself
     rng = np.random.default_rng(7)
@@ -179,12 +197,13 @@ def test_row5_square_zvd_at_two_modes():
     for _ in range(150):
         a0 = rng.uniform(0.2, 1.0, 5)
         x0 = np.concatenate([a0 / a0.sum(), np.sort(rng.uniform(0, 1.6, 4))])
-        sol = scipy_optimize.least_squares(resid, x0, xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=100)
+        sol = scipy_optimize.least_squares(resid, x0, jac=jac, xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=100)
         x = sol.x
         if np.max(np.abs(resid(x))) < 1e-10 and x[:5].min() >= -1e-12 and np.all(np.diff(np.concatenate([[0], x[5:]])) > 1e-4):
             best = min(best, x[-1])
     assert float(res.duration) <= best * (1 + 1e-9)
-    back = scipy_optimize.least_squares(resid, np.concatenate([A, t[1:]]) + 1e-3, xtol=1e-15, ftol=1e-15, gtol=1e-15).x
+    back = scipy_optimize.least_squares(resid, np.concatenate([A, t[1:]]) + 1e-3, jac=jac, xtol=1e-15, ftol=1e-15,
+                                        gtol=1e-15).x
     np.testing.assert_allclose(back[5:], t[1:], atol=1e-8)
     # any impulse count: the convex relaxation (reference LP with the zero rows) is shorter, and jshape's bound is
     # at most the reference LP's duration
