@@ -6,7 +6,8 @@ Run after changing any source a kernel depends on (tests/test_exported.py fails 
 lowered for the CPU at the shapes the library calls them with: the family kernels at their two size tiers, the
 convex path's and the command optimiser's shape-keyed kernels (jshape._exported.ShapeKeyed) at every argument
 structure met by the workloads in :func:`convex_workloads` (the README's and the tutorial's problems, and the fronts
-of every family) and :func:`command_workloads` (the README's and the latency benchmark's optimize_command).
+of every family), :func:`command_workloads` (the README's and the latency benchmark's optimize_command) and
+:func:`scan_workloads` (the every-kind band scan of the thesis tables and the README).
 """
 import sys
 import time
@@ -44,6 +45,20 @@ def command_workloads():
         print(f"  optimize_command seeds={seeds}", file=sys.stderr)
 
 
+def scan_workloads():
+    """The every-kind band scan (``jshape.insensitivity`` and friends) at the structures of the thesis tables (every
+    catalog shaper's impulse bucket and command type, ``jshape tables``) and of the README's first block."""
+    import jshape
+    from jshape import commands, shapers, tables
+
+    tables.compute(progress=False)
+    zvd = shapers.zvd(omega=4.789, zeta=0.004)
+    jshape.insensitivity(zvd, 4.789, 0.004, vtol=0.05)
+    cmd = commands.mcprvpr(distance=0.1, duration=0.85 * 1.312, omega=4.789, zeta=0.004, segments=2)
+    jshape.insensitivity(cmd, 4.789, 0.004, kind="symmetric")
+    print("  band scans", file=sys.stderr)
+
+
 def main():
     t0 = time.perf_counter()
     for old in _exported.manifest().copy():
@@ -56,6 +71,7 @@ def main():
     _exported.RECORDING = recorded = {}
     convex_workloads()
     command_workloads()
+    scan_workloads()
     _exported.RECORDING = None
     for key, (kernel, tree, leaves, static) in sorted(recorded.items()):
         path = _exported.write_recorded(key, kernel, tree, leaves, static)

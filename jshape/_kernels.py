@@ -17,11 +17,13 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import sys
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _exported
 from .types import Shaper
 
 #: Insensitivity kinds (module doc of :mod:`jshape.insensitivity`).
@@ -317,9 +319,17 @@ def all_kinds_value(x, omega, zeta, vtol, spec):
             "total": total_measure(x, omega, zeta, vtol, spec), "lo": lo, "hi": hi, "model_ok": ok}
 
 
-@functools.partial(jax.jit, static_argnames=("spec",))
-def _all_kinds(x, omega, zeta, vtol, spec):
-    return all_kinds_value(x, omega, zeta, vtol, spec)
+def _all_kinds_sources():
+    """What the every-kind scan is built from: the functions and classes of the modules a move's V traces through."""
+    from . import commands, types, vibration
+
+    return _exported.module_sources(sys.modules[__name__], commands, types, vibration)
+
+
+#: The every-kind scan behind ``jshape.insensitivity`` / ``insensitivities`` / ``band_info`` and the tables: jitted,
+#: and exported ahead of time for the structures of the catalog, the tables and the README (a shaper per impulse
+#: bucket, the thesis's commands), so a fresh process skips its tracing and lowering (docs/decisions.md D63).
+_all_kinds = _exported.ShapeKeyed("all_kinds", all_kinds_value, _all_kinds_sources, static_argnames=("spec",))
 
 
 #: Impulse counts a concrete shaper is padded to before the every-kind scan (then multiples of 64).
@@ -364,7 +374,7 @@ def _scan_args(x, omega, zeta, vtol):
 
 def all_kinds(x, omega, zeta, vtol, spec):
     """Jitted :func:`all_kinds_value`; a concrete shaper is padded first (:func:`bucketed`)."""
-    return _all_kinds(*_scan_args(x, omega, zeta, vtol), spec)
+    return _all_kinds(*_scan_args(x, omega, zeta, vtol), spec=spec)
 
 
 @functools.partial(jax.jit, static_argnames=("spec",))

@@ -38,7 +38,8 @@ def test_shape_keyed_kernels_are_current():
     from jshape.design import command_opt, convex  # noqa: F401  (registers the kernels)
 
     entries = {k: v for k, v in _exported.manifest().items() if v.get("kernel")}
-    assert {v["kernel"] for v in entries.values()} == {"kkt_newton", "scan_curves", "reduced_cost", "command_run"}
+    assert {v["kernel"] for v in entries.values()} == {"kkt_newton", "scan_curves", "reduced_cost", "command_run",
+                                                       "all_kinds"}
     for key, entry in entries.items():
         kernel = _exported.KERNELS[entry["kernel"]]
         assert entry["sources"] == _exported.source_hash(kernel.sources()), \
@@ -139,3 +140,25 @@ def test_lapack_free_exports_skip_the_lapack_initialisation():
         assert "custom_call" not in exp.mlir_module(), key
     p = subprocess.run([sys.executable, "-c", LAPACK_FREE], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0 and "OK" in p.stdout, p.stderr[-3000:]
+
+
+def test_band_scan_exports_run_for_the_readme_moves_and_equal_the_jitted_scan():
+    """D63: the README's ZVD (a 4-impulse bucket) and M-CPRVPR command meet a shipped export of the every-kind scan,
+    which gives the jitted scan's numbers bit for bit (the values themselves are checked against closed forms and
+    NumPy scans in tests/test_insensitivity.py and tests/test_commands.py, through this same entry)."""
+    from jshape import _kernels as K
+    from jshape import commands, shapers
+    from jshape.insensitivity import _spec
+
+    spec = _spec("contiguous", (0.0, 2.0), 8001, 1e-6, 64)
+    moves = [shapers.zvd(omega=4.789, zeta=0.004),
+             commands.mcprvpr(distance=0.1, duration=0.85 * 1.312, omega=4.789, zeta=0.004, segments=2)]
+    for move in moves:
+        args = K._scan_args(move, 4.789, 0.004, 0.05)
+        _, _, key = K._all_kinds.key(args, {"spec": spec})
+        assert _exported.manifest().get(key), f"no export for {type(move).__name__}"
+        a = K.all_kinds(move, *args[1:], spec)
+        assert K._all_kinds._exports.get(key) is not None, "the export was not used"
+        b = K._all_kinds.jitted(*args, spec=spec)
+        for k in ("contiguous", "symmetric", "total", "lo", "hi", "model_ok"):
+            assert np.array_equal(np.asarray(a[k]), np.asarray(b[k])), k

@@ -79,7 +79,7 @@ def test_impulse_counts_of_a_bucket_share_one_compiled_scan_and_keep_their_value
 
     spec = _spec("contiguous", (0.0, 2.0), 8003, 1e-6, 64)  # a grid no other test uses: a fresh jit cache entry
     args = tuple(jnp.asarray(v, dtype=float) for v in (2.5, 0.0, 0.05))  # strong float64, as all_kinds makes them
-    before = K._all_kinds._cache_size()
+    before = K._all_kinds.jitted._cache_size()
     for order in (0, 1, 2):
         sh = S.zv_derivative(2.5, 0.0, order)
         padded = K.bucketed(sh)
@@ -87,12 +87,12 @@ def test_impulse_counts_of_a_bucket_share_one_compiled_scan_and_keep_their_value
         out = K.all_kinds(sh, *args, spec)
         expect = 4 / math.pi * math.asin(0.05 ** (1 / (order + 1)))
         assert float(out["contiguous"]) == pytest.approx(expect, abs=1e-10)
-        ref = K._all_kinds(sh, *args, spec)  # the unpadded program (one more compilation per count)
+        ref = K._all_kinds.jitted(sh, *args, spec=spec)  # the unpadded program (one more compilation per count)
         for k in ("contiguous", "symmetric", "total", "lo", "hi"):
             assert abs(float(out[k]) - float(ref[k])) <= 4e-16
     # one program for the bucket (ZVDD is already 4 impulses: its unpadded reference is that program) plus the
     # unpadded 2- and 3-impulse references
-    assert K._all_kinds._cache_size() - before == 1 + 2
+    assert K._all_kinds.jitted._cache_size() - before == 1 + 2
     # the edges-only and one-kind kernels (jshape.band_edges, the traced/ignore path of jshape.insensitivity) too
     for kernel, jitted in ((K.band_edges, K._band_edges), (K.insensitivity, K._insensitivity)):
         before = jitted._cache_size()
