@@ -863,13 +863,20 @@ def residual_amplitude(trajectory, output, after, *, settle=0.0, omega=None, zet
     outs = trajectory.outputs
     if output not in outs:
         raise ValueError(f"output={output!r} is invalid: allowed values are {sorted(outs)}")
-    y = outs[output][::stride]
-    t = trajectory.t[::stride]
-    after = _f(after)
-    w = (t >= after + settle).astype(float)
-    if not _v.is_traced((after, settle)) and not _v.is_traced(t) and float(jnp.sum(w)) < 16:
-        raise ValueError(f"after + settle = {float(after + settle):.4g} s leaves fewer than 16 samples before "
-                         f"t_end = {float(t[-1]):.4g} s; simulate longer")
+    if not _v.is_traced((trajectory.t, outs[output], after, settle)):
+        # concrete: slice and window on the host (exact operations; each would be an eager XLA program, D57)
+        y = np.asarray(outs[output])[::stride]
+        t = np.asarray(trajectory.t)[::stride]
+        w = (t >= float(after) + float(settle)).astype(float)
+        if float(np.sum(w)) < 16:
+            raise ValueError(f"after + settle = {float(after) + float(settle):.4g} s leaves fewer than 16 samples "
+                             f"before t_end = {float(t[-1]):.4g} s; simulate longer")
+        after = _f(after)
+    else:
+        y = outs[output][::stride]
+        t = trajectory.t[::stride]
+        after = _f(after)
+        w = (t >= after + settle).astype(float)
     om = None if omega is None else _f(omega)
     ze = None if omega is None else _f(0.0 if zeta is None else zeta)
     return _residual_amplitude(t, y, w, after, om, ze, fit == "fixed", iters)

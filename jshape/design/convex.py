@@ -153,8 +153,8 @@ class _DurationLP:
         """Sample curve ``c`` at the parameters ``u`` too (exchange of constraints: local maxima of a primal)."""
         cv = self.curves[c]
         u = np.atleast_1d(np.asarray(u, float))
-        mu = np.asarray(cv.pole(jnp.asarray(u)), complex).reshape(-1)
-        b = np.broadcast_to(np.asarray(cv.bound(jnp.asarray(u)), float), u.shape)
+        mu = np.asarray(cv.pole(u), complex).reshape(-1)
+        b = np.broadcast_to(np.asarray(cv.bound(u), float), u.shape)
         self.curve_mu = np.concatenate([self.curve_mu, mu])
         self.curve_b = np.concatenate([self.curve_b, b])
         if not _init:
@@ -177,8 +177,8 @@ class _DurationLP:
         keep = np.abs(sol.amplitudes) > 0
         for c, cv in enumerate(self.curves):
             u = np.linspace(cv.lo, cv.hi, 2001)
-            mu = np.asarray(cv.pole(jnp.asarray(u)), complex).reshape(-1)
-            b = self.margin * np.broadcast_to(np.asarray(cv.bound(jnp.asarray(u)), float), u.shape)
+            mu = np.asarray(cv.pole(u), complex).reshape(-1)
+            b = self.margin * np.broadcast_to(np.asarray(cv.bound(u), float), u.shape)
             e = (np.abs(np.exp(np.multiply.outer(mu, sol.times[keep]) - (mu.real * sol.D)[:, None])
                         @ sol.amplitudes[keep]) - b) / b
             peaks = [i for i in np.nonzero((e[1:-1] >= e[:-2]) & (e[1:-1] >= e[2:]))[0] + 1
@@ -704,7 +704,7 @@ def _find_touches(km, ctx, times, amps, curves, rel=0.03, grid=4001, ends=False)
     touches = []
     for c, cv in enumerate(curves):
         u = cv.lo + g * (cv.hi - cv.lo)
-        b = np.broadcast_to(np.asarray(cv.bound(jnp.asarray(u)), float), u.shape)
+        b = np.broadcast_to(np.asarray(cv.bound(u), float), u.shape)
         e = excess[c] / b
         if e[0] >= -rel and e[0] >= e[1]:
             touches.append((c, False, float(cv.lo)) + ((-1.0,) if ends else ()))
@@ -969,8 +969,8 @@ def curve_excess(cv, t, a, dense=4001):
 
     def excess(u):
         u = np.atleast_1d(u)
-        mu = np.asarray(cv.pole(jnp.asarray(u)), complex).reshape(-1)
-        b = np.broadcast_to(np.asarray(cv.bound(jnp.asarray(u)), float), u.shape)
+        mu = np.asarray(cv.pole(u), complex).reshape(-1)
+        b = np.broadcast_to(np.asarray(cv.bound(u), float), u.shape)
         return (np.abs(np.exp(np.multiply.outer(mu, t - S)) @ a) - b) / b
 
     u = np.linspace(cv.lo, cv.hi, dense)
