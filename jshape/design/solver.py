@@ -43,7 +43,6 @@ from typing import Any, Optional
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from ..types import Shaper, pytree_dataclass
 from .. import _exported
@@ -484,6 +483,8 @@ def _result(problem, x, ctx, omega, it, n_valid, method="general"):
 # ----------------------------------------------------------------------------- general (optax) path
 def _alm(problem, x0, ctx, outer, inner, lr, rho0):
     """Augmented Lagrangian (PHR) with optax.adam inner loops; returns the final iterate."""
+    import optax  # here, not at the top: the family solves never need it (its import is 0.06 s of a fresh solve)
+
     ne, ni = problem.n_eq, problem.n_ineq
     opt = optax.adam(lr)
 
