@@ -229,7 +229,8 @@ class ShapeKeyed:
         self.name, self.fn, self.sources_fn = name, fn, sources
         self.static_argnames = tuple(static_argnames)
         self.jitted = jax.jit(fn, static_argnames=static_argnames)
-        self._exports = {}
+        self._exports = {}  # key -> (exported callable, rebuild of its flat outputs), or None
+        self._keys = {}  # (treedef, shapes and dtypes, static) -> key: the signature hashed once per structure
         KERNELS[name] = self
 
     def sources(self):
@@ -237,8 +238,21 @@ class ShapeKeyed:
 
     def key(self, args, static):
         leaves, tree = jax.tree_util.tree_flatten(args)
+        return leaves, tree, self._key(leaves, tree, static)
+
+    def _key(self, leaves, tree, static):
+        try:  # a structure met before: no signature string, no SHA-256 (~0.1 ms of every call otherwise)
+            memo = (tree, tuple((x.shape, x.dtype) for x in leaves), tuple(sorted(static.items())))
+            return self._keys[memo]
+        except (AttributeError, TypeError):  # a leaf without shape or dtype (a Python scalar), an unhashable static
+            memo = None
+        except KeyError:
+            pass
         sig = repr((str(tree), [(tuple(getattr(x, "shape", ())), _dtype(x)) for x in leaves], sorted(static.items())))
-        return leaves, tree, f"{self.name}-{hashlib.sha256(sig.encode()).hexdigest()[:16]}"
+        key = f"{self.name}-{hashlib.sha256(sig.encode()).hexdigest()[:16]}"
+        if memo is not None:
+            self._keys[memo] = key
+        return key
 
     def flat(self, tree, static):
         """The kernel on flat leaves, returning flat leaves (the exported form)."""
@@ -246,22 +260,31 @@ class ShapeKeyed:
             return tuple(jax.tree_util.tree_leaves(self.fn(*jax.tree_util.tree_unflatten(tree, xs), **static)))
         return run
 
+    def _load(self, key):
+        """(exported callable, rebuild of its flat outputs) for ``key``, or None (no current export)."""
+        entry = manifest().get(key)
+        fn = load(key, self.sources()) if entry else None
+        if fn is None:
+            return None
+        if "out_tree" in entry:  # a dict (possibly nested) of arrays: rebuilt from its recorded skeleton
+            out_tree = jax.tree_util.tree_structure(entry["out_tree"])
+            return fn, lambda out: jax.tree_util.tree_unflatten(out_tree, out)
+        return fn, (lambda out: out[0]) if entry.get("single") else tuple
+
     def __call__(self, *args, **static):
-        leaves, tree, key = self.key(args, static)
+        leaves, tree = jax.tree_util.tree_flatten(args)
         if any(isinstance(x, jax.core.Tracer) for x in leaves):
             return self.jitted(*args, **static)
+        key = self._key(leaves, tree, static)
         if RECORDING is not None:
             RECORDING.setdefault(key, (self, tree, [np.asarray(x) for x in leaves], static))
-        fn = self._exports.get(key, _MISSING)
-        if fn is _MISSING:
-            fn = self._exports[key] = load(key, self.sources()) if manifest().get(key) else None
-        if fn is None:
+        found = self._exports.get(key, _MISSING)
+        if found is _MISSING:
+            found = self._exports[key] = self._load(key)
+        if found is None:
             return self.jitted(*args, **static)
-        out = fn(*[x if isinstance(x, jax.Array) else np.asarray(x) for x in leaves])
-        entry = manifest()[key]
-        if "out_tree" in entry:  # a dict (possibly nested) of arrays: rebuilt from its recorded skeleton
-            return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(entry["out_tree"]), out)
-        return out[0] if entry.get("single") else tuple(out)
+        fn, rebuild = found
+        return rebuild(fn(*[x if isinstance(x, jax.Array) else np.asarray(x) for x in leaves]))
 
 
 def _dtype(x):
