@@ -38,3 +38,32 @@ def test_padded_problem_matches_the_family_problem(name):
         np.testing.assert_array_equal(r[ref.size:], xp[~spec.x_act])  # identity rows of the unused slots
         assert abs(float(g) - max(float(gref), -1.0)) <= 1e-13
         np.testing.assert_allclose(float(viol), float(vref), rtol=1e-13, atol=1e-15)
+
+
+@jax.jit
+def padded_jacobian(spec, x, ctx):
+    return P.PaddedProblem(spec).jacobian(x, ctx)
+
+
+@pytest.mark.parametrize("name", sorted(R.FAMILIES))
+def test_written_out_jacobian_matches_autodiff_of_the_family_problem(name):
+    """D66: the padded problem's hand-written Jacobian against ``jax.jacfwd`` of the family's own Problem
+    residual (constraints.py, a separate implementation) at random points; the unused slots' rows and
+    columns are the identity / zero."""
+    fam = R.FAMILIES[name]
+    p = fam.problem
+    spec = P.family_spec(fam)
+    own = jax.jit(jax.jacfwd(p.residual))
+    for _ in range(3):
+        x = RNG.uniform(0.05, 0.9, p.n_unknowns)
+        i = 0 if p.amplitudes is not None else p.n
+        x[i: i + p.n - 1] = np.sort(RNG.uniform(0.05, p.n / 2, p.n - 1))
+        x[i + p.n - 1:] = np.sort(RNG.uniform(0.3, 2.0, p.n_free))
+        ctx = make_context(RNG.uniform(0, 0.3), RNG.uniform(0.01, 0.2))
+        J = np.asarray(padded_jacobian(spec, jnp.asarray(P.to_padded(fam, x)), ctx))
+        ref = np.asarray(own(jnp.asarray(x), ctx))
+        m, act = ref.shape[0], np.asarray(spec.x_act)
+        scale = max(1.0, np.max(np.abs(ref)))
+        np.testing.assert_allclose(J[:m][:, act], ref, rtol=0, atol=1e-13 * scale)
+        np.testing.assert_array_equal(J[:m][:, ~act], 0.0)
+        np.testing.assert_array_equal(J[m:], np.eye(act.size)[~act])

@@ -244,6 +244,90 @@ class PaddedProblem:
     def residual(self, x, ctx):
         return self._candidates(x, ctx)[self.spec.res_idx]
 
+    def jacobian(self, x, ctx):
+        """d residual / dx [M, M], written out from the structure of :meth:`_candidates` (decisions D66).
+
+        ``jax.jacfwd`` pushes all M tangents through every [F, N] complex exponential (O(F N M) work, ~17x
+        the residual); here each feature's q, m and dq/dw have O(F N) partials with respect to the impulse
+        amplitudes and times, their own frequency ratio and the last time ``sn`` (ties averaged, as JAX's
+        max rule does), assembled into columns afterwards.  Equal to ``jax.jacfwd(self.residual)`` to
+        round-off (``tests/test_padded.py``); only the value is written out -- derivatives of the Jacobian
+        itself are not needed by the Newton/LM kernels that use it.
+        """
+        sp = self.spec
+        N, _, FREE, M = spec_sizes(sp)
+        d = self.unpack(x)
+        A, t = d.amplitudes, d.times
+        j = jnp.arange(N)
+        act = j < sp.n
+        amp_col = (act & sp.amp_free).astype(float)                       # [N] A_j depends on x_j
+        time_col = act[1:].astype(float)                                   # [N-1] t_j (j >= 1) on x_{N+j-1}
+        fr = jnp.clip(sp.free, 0, FREE - 1)
+        r = jnp.where(sp.free >= 0, d.freqs[fr], sp.ratio)
+        free_col = ((sp.free >= 0)[:, None] & (jnp.arange(FREE)[None, :] == sp.free[:, None])
+                    & (jnp.arange(FREE) < sp.n_free)[None, :]).astype(float)  # [F, FREE] d r_f / d freq_k
+        z = ctx.zeta[0]
+        dmu = jax.lax.complex(TWO_PI * z, TWO_PI * jnp.sqrt(1.0 - z**2))
+        mu = r * dmu
+        sig = jnp.real(mu)
+        sn = jnp.max(t)
+        tie = (t == sn).astype(float)
+        tie = tie / jnp.sum(tie)                                           # d sn / d t_j (JAX's max rule)
+        pos = sn > 0
+        S = jnp.where(pos, sn, 1.0)
+        dt = t - sn
+        E = jnp.exp(mu[:, None] * dt[None, :])                             # [F, N]
+        Pr = jnp.exp(sig[:, None] * dt[None, :])
+        e = A * E
+        u = t / S
+        pows = jnp.stack([jnp.ones_like(u), u, u**2, u**3])
+        o = jnp.clip(sp.order, 0, 3)
+        w = pows[o]                                                        # [F, N]
+        of = o.astype(float)[:, None]
+        wt = of * pows[jnp.clip(o - 1, 0, 3)] / S                          # d w / d t_j at fixed sn
+        ws = jnp.where(pos, -of * w / S, 0.0)                              # d w / d sn
+        aA = jnp.abs(A)
+        q = jnp.sum(e * w, axis=1)
+        m = jnp.sum(aA * Pr * w, axis=1)
+        dq = dmu * jnp.sum(e * dt[None, :], axis=1)
+
+        def columns(dA, dT, dS, dR):
+            """[F, M] from partials wrt A_j, t_j (sn fixed) [F, N], sn [F] and r_f [F]."""
+            amp = dA * amp_col
+            tim = (dT + dS[:, None] * tie[None, :])[:, 1:] * time_col
+            return jnp.concatenate([amp, tim, dR[:, None] * free_col], axis=1)
+
+        Dq = columns(E * w, e * (mu[:, None] * w + wt), jnp.sum(e * (-mu[:, None] * w + ws), axis=1),
+                     dmu * jnp.sum(e * w * dt[None, :], axis=1))
+        Dm = columns(jnp.sign(A) * Pr * w, aA * Pr * (sig[:, None] * w + wt),
+                     jnp.sum(aA * Pr * (-sig[:, None] * w + ws), axis=1),
+                     jnp.real(dmu) * jnp.sum(aA * Pr * w * dt[None, :], axis=1))
+        Ddq = dmu * columns(E * dt[None, :], e * (mu[:, None] * dt[None, :] + 1.0),
+                            jnp.sum(-e * (mu[:, None] * dt[None, :] + 1.0), axis=1),
+                            dmu * jnp.sum(e * dt[None, :] ** 2, axis=1))
+        sumA = jnp.sum(A)
+        Ds = jnp.concatenate([jnp.sign(sumA) * amp_col, jnp.zeros(M - N)])
+        aq = jnp.abs(q)
+        aq1 = jnp.where(aq > 0, aq, 1.0)[:, None]
+        Daq = jnp.real(Dq * (jnp.conj(q)[:, None] / aq1))
+        num = jnp.real(jnp.conj(q) * dq)[:, None]
+        Dnum = jnp.real(jnp.conj(Dq) * dq[:, None] + jnp.conj(q)[:, None] * Ddq)
+        Ddw = Dnum / aq1 - num * jnp.where(aq > 0, 1.0, 0.0)[:, None] * Daq / aq1**2
+        m1 = jnp.where(m > 0, m, 1.0)[:, None]
+        Dqr = Dq / m1 - q[:, None] * jnp.where(m > 0, 1.0, 0.0)[:, None] * Dm / m1**2
+        Dlevel = Daq - ctx.vtol * Ds[None, :]
+        zero = jnp.stack([jnp.real(Dqr), jnp.imag(Dqr)], axis=1)           # [F, 2, M]
+        hump = jnp.stack([Dlevel, Ddw], axis=1)
+        value = jnp.stack([Dlevel, jnp.zeros_like(Dlevel)], axis=1)
+        k = sp.kind[:, None, None]
+        feat = jnp.where(k == 0, zero, jnp.where(k == 1, hump, value))
+        cols = jnp.arange(M)
+        pin = jnp.clip(sp.pin, 0, N - 1)
+        pin_row = jnp.where((pin >= 1) & (pin < sp.n) & (cols == N + pin - 1), 1.0, 0.0)
+        sum_row = jnp.concatenate([amp_col, jnp.zeros(M - N)])
+        Jc = jnp.concatenate([feat.reshape(-1, M), sum_row[None], pin_row[None], jnp.eye(M)])
+        return Jc[sp.res_idx]
+
     def inequality(self, x, ctx):
         sp = self.spec
         N_MAX, _, FREE_MAX, _ = spec_sizes(sp)

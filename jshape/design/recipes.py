@@ -344,7 +344,7 @@ def _kernel_sources():
     from . import solver as S
 
     return (_solve_lanes, _ladder_lanes, _correct_lanes, P.PaddedProblem, P.closed_anchor, P.FamilySpec,
-            P.family_spec, S.lm_solve, S.spd_solve, S._continue, S._lerp_ctx, S._implicit, S._valid, S._result,
+            P.family_spec, S.lm_solve, S.spd_solve, S._jacobian_of, S._continue, S._lerp_ctx, S._implicit, S._valid, S._result,
             S._to_shaper, S.SolveResult, S.make_context, C.Context, C.Decision, Shaper)
 
 
@@ -507,7 +507,8 @@ def _correct_lanes(spec, X0, omega, zeta, vtol):
 
     def one(x0, w, z, v):
         c = make_context(z, v)
-        x, res, it = lm_solve(lambda y: p.residual(y, jax.lax.stop_gradient(c)), x0, 30)
+        cs = jax.lax.stop_gradient(c)
+        x, res, it = lm_solve(lambda y: p.residual(y, cs), x0, 30, jac=lambda y: p.jacobian(y, cs))
         x = _implicit(p, x, c)
         return _result(p, x, c, w, it, jnp.asarray(1), method="continuation")
 
@@ -527,14 +528,27 @@ def _ladder_lanes(spec, zl, v, xa, va, ita):
     c0 = make_context(0.0, v0)
     # first node: from the anchor (zeta = 0, vtol of the anchor) to (zl[0], v)
     steps0 = jnp.where(closed, 1, jnp.maximum(1, jnp.ceil(jnp.abs(v - va) / _DVTOL - 1e-9))).astype(int)
-    x1, it1 = _continue(p, x0, c0, make_context(zl[0], v), steps0, 30)
+    x1, it1, s1 = _continue(p, x0, c0, make_context(zl[0], v), steps0, 30, return_s=True)
 
     def step(carry, zz):
-        x, zprev = carry
-        xn, it = _continue(p, x, make_context(zprev, v), make_context(zz, v), 1, 30)
-        return (xn, zz), (xn, it)
+        # predictor (D66): Lagrange extrapolation through the last three nodes' roots (two, then one, at the
+        # start of the ladder); the corrector saves an LM iteration or two per node
+        (x0_, x1_, x2_), (z0, z1, z2), k, alive = carry  # newest first; k = roots known so far
+        lin = x0_ + (x0_ - x1_) * ((zz - z0) / jnp.where(k >= 2, z0 - z1, 1.0))
+        d01, d02, d12 = z0 - z1, z0 - z2, z1 - z2
+        d01, d02, d12 = (jnp.where(k >= 3, d, 1.0) for d in (d01, d02, d12))
+        quad = (x0_ * ((zz - z1) * (zz - z2) / (d01 * d02)) - x1_ * ((zz - z0) * (zz - z2) / (d01 * d12))
+                + x2_ * ((zz - z0) * (zz - z1) / (d02 * d12)))
+        guess = jnp.where(k >= 3, quad, jnp.where(k >= 2, lin, x0_))
+        # once a node fails the path has ended (only the converged prefix is used): later nodes are skipped
+        # instead of each burning its 24 retries (a real branch, as 3H-EI's near 0.275: 72 -> ~30 ms)
+        xn, it, s = jax.lax.cond(
+            alive, lambda: _continue(p, x0_, make_context(z0, v), make_context(zz, v), 1, 30, guess=guess,
+                                     return_s=True),
+            lambda: (x0_, jnp.asarray(0), jnp.asarray(0.0)))
+        return ((xn, x0_, x1_), (zz, z0, z1), k + 1, alive & (s >= 1.0)), (xn, it)
 
-    _, (X, its) = jax.lax.scan(step, (x1, zl[0]), zl[1:])
+    _, (X, its) = jax.lax.scan(step, ((x1, x1, x1), (zl[0], zl[0], zl[0]), jnp.asarray(1), s1 >= 1.0), zl[1:])
     X = jnp.concatenate([x1[None], X])
     its = jnp.concatenate([jnp.atleast_1d(it1), its])
     return jax.vmap(lambda x, z, it: _result(p, x, make_context(z, v), jnp.asarray(1.0), ita + it,

@@ -12,7 +12,8 @@ Two algorithms, chosen by the problem's shape:
 
 *square* (as many equality residuals as unknowns -- ZV ... ZVDDD, EI and
 multi-hump EI, the PS/UM negative shapers): damped Newton / Levenberg-Marquardt
-in ``lax.while_loop`` with ``jax.jacfwd`` Jacobians from every seed
+in ``lax.while_loop`` with ``jax.jacfwd`` Jacobians (or a problem's own
+written-out ``jacobian``, as the padded family problem has, D66) from every seed
 (``vmap``), polished to float64 precision (``max|F| <= 1e-15`` or no further
 progress); inequalities (positivity, ordering,
 structure) act as a filter; the minimum-duration valid root among the seeds
@@ -305,8 +306,11 @@ def spd_solve(A, b):
     return jax.lax.fori_loop(0, n, backward, jnp.zeros_like(b))
 
 
-def lm_solve(F, x0, max_iter=60, tol=_NEWTON_TOL, tol_stall=1e-12):
+def lm_solve(F, x0, max_iter=60, tol=_NEWTON_TOL, tol_stall=1e-12, jac=None):
     """Levenberg-Marquardt on F(x) = 0 from x0 in ``lax.while_loop``; returns (x, max|F|, iterations).
+
+    ``jac(x)``: the Jacobian of F, when written out (the padded family problem's, D66); default
+    ``jax.jacfwd(F)``.
 
     Marquardt scaling (J^T J + mu diag(J^T J)); mu starts at 1e-8 (a Newton
     step: square systems converge quadratically -- a larger start, 1e-4, was
@@ -331,7 +335,7 @@ def lm_solve(F, x0, max_iter=60, tol=_NEWTON_TOL, tol_stall=1e-12):
 
     def body(s):
         x, r, mu, it, _ = s
-        J = jax.jacfwd(F)(x)
+        J = jac(x) if jac is not None else jax.jacfwd(F)(x)
         H = J.T @ J
         g = J.T @ r
         dH = jnp.diag(H)
@@ -351,12 +355,18 @@ def lm_solve(F, x0, max_iter=60, tol=_NEWTON_TOL, tol_stall=1e-12):
     return x, jnp.max(jnp.abs(r), initial=0.0), it
 
 
+def _jacobian_of(problem, ctx):
+    """``x -> dF/dx`` at ``ctx`` when the problem writes its Jacobian out (``problem.jacobian``), else None."""
+    jac = getattr(problem, "jacobian", None)
+    return None if jac is None else (lambda y: jac(y, ctx))
+
+
 def _lerp_ctx(a, b, w):
     return jax.tree_util.tree_map(lambda u, v: u + w * (v - u), a, b)
 
 
 def _continue(problem, x0, ctx0, ctx1, steps, max_iter, max_fail=24, tol=1e-11, max_jump=0.1, polish_iter=None,
-              return_s=False):
+              return_s=False, guess=None):
     """Adaptive predictor-corrector continuation from x0 at ctx0 to ctx1.
 
     The path parameter s runs from 0 to 1 (ctx linear in s); the first step
@@ -377,6 +387,8 @@ def _continue(problem, x0, ctx0, ctx1, steps, max_iter, max_fail=24, tol=1e-11, 
     parameter s reached (1 on success; -1 when a seed's polish failed); if the
     path stops short of s = 1, x is the last root on it (or the unpolished seed)
     and the caller's residual check at ctx1 fails.
+    ``guess`` (optional): the predictor of the first step, e.g. an extrapolation of earlier roots along a
+    path of contexts (the zeta ladder, D66); a retry after a failed first step predicts from x0 as usual.
     """
     h0 = 1.0 / jnp.maximum(jnp.asarray(steps, dtype=float), 1.0)
     n_polish = max_iter if polish_iter is None else polish_iter
@@ -393,10 +405,12 @@ def _continue(problem, x0, ctx0, ctx1, steps, max_iter, max_fail=24, tol=1e-11, 
         s_new = jnp.where(polish, 0.0, jnp.minimum(1.0, s + h))
         dh = s_new - s
         pred = jnp.where(hl > 0, x + (x - xp) * (dh / jnp.where(hl > 0, hl, 1.0)), x)
+        if guess is not None:
+            pred = jnp.where((s == 0) & (fails == 0), guess, pred)
         c = _lerp_ctx(ctx0, ctx1, s_new)
         # intermediate roots need not be machine-precise; the last step polishes to 1e-15
         xn, res, i = lm_solve(lambda y: problem.residual(y, c), pred, jnp.where(polish, n_polish, max_iter),
-                              tol=jnp.where(s_new >= 1.0, _NEWTON_TOL, 1e-13))
+                              tol=jnp.where(s_new >= 1.0, _NEWTON_TOL, 1e-13), jac=_jacobian_of(problem, c))
         ok = (res <= tol) & jnp.all(jnp.isfinite(xn))
         ok = ok & (jnp.max(problem.inequality(xn, c), initial=-1.0) <= TOL)  # same branch: structure kept
         # same branch: the corrector may not move far from the predictor (a jump to another root, e.g.
