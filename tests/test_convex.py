@@ -259,3 +259,27 @@ def test_um_hull_answers_are_um_or_say_why():
     np.testing.assert_allclose(tm, [0.0, 0.6 * 0.30 + 0.4 * 0.31, 0.7], rtol=0, atol=1e-15)
     _, _, why = _as_unity(np.array([0.0, 0.3, 0.7]), np.array([1.0, -0.5, 0.5]))
     assert why is not None and "fractional" in why
+
+
+def test_kkt_multiplier_start_is_least_squares_like_numpy():
+    """D67: the KKT Newton's LAPACK-free least-squares start against numpy.linalg.lstsq: full column rank
+    (cond up to 1e4) to 1e-9 relative, and zero columns (inactive multipliers) get 0, as the minimum-norm solution
+    does."""
+    import jax
+    import jax.numpy as jnp
+
+    from jshape.design import convex as CV
+
+    ls = jax.jit(CV._least_squares)
+    rng = np.random.default_rng(67)
+    for m, k, c in ((9, 4, 1.0), (21, 10, 1e2), (33, 17, 1e4)):
+        A = rng.standard_normal((m, k)) @ np.diag(np.logspace(0, np.log10(c), k))
+        b = rng.standard_normal(m)
+        ref = np.linalg.lstsq(A, b, rcond=None)[0]
+        got = np.asarray(ls(jnp.asarray(A), jnp.asarray(b)))
+        assert np.linalg.norm(got - ref) <= 1e-9 * np.linalg.norm(ref)
+        A[:, [1, k - 2]] = 0.0
+        ref = np.linalg.lstsq(A, b, rcond=None)[0]
+        got = np.asarray(ls(jnp.asarray(A), jnp.asarray(b)))
+        assert got[1] == 0.0 and got[k - 2] == 0.0
+        assert np.linalg.norm(got - ref) <= 1e-9 * np.linalg.norm(ref)

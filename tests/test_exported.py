@@ -134,7 +134,12 @@ def test_lapack_free_exports_skip_the_lapack_initialisation():
 
     man = _exported.manifest()
     free = [k for k, v in man.items() if v.get("custom_calls") == []]
-    assert free and any(v.get("custom_calls") for v in man.values())
+    assert free
+    # the recorder sees a LAPACK call where there is one (since D67 no shipped kernel has one: an export made here)
+    import jax.numpy as jnp
+
+    solve = jax.export.export(jax.jit(jnp.linalg.solve), platforms=("cpu",))(np.eye(3), np.ones(3))
+    assert any("lapack" in t for t in _exported.custom_call_targets(solve))
     for key in free:
         exp = jax.export.deserialize(bytearray((_exported._DIR / man[key]["file"]).read_bytes()))
         assert "custom_call" not in exp.mlir_module(), key

@@ -74,3 +74,35 @@ def test_infeasible_and_fallback_paths_report_like_scipy(monkeypatch):
     assert _lp._FAST is False
     np.testing.assert_array_equal(fast.x, slow.x)
     np.testing.assert_array_equal(fast.ineq_marginals, slow.ineq_marginals)
+
+
+def test_highs_core_loads_without_scipy_optimize_and_is_the_module_scipy_then_imports():
+    """D67: a fresh process solves an LP through SciPy's HiGHS extension without running scipy.optimize's package
+    import (0.33 s); a later ``import scipy.optimize`` reuses that very module, and linprog agrees bit for bit."""
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent("""
+        import sys, numpy as np
+        from jshape.design import _lp
+        core = _lp._highs_core()
+        if core is None:
+            print("NOCORE"); raise SystemExit
+        c = np.array([1.0, 2.0]); a_ub = np.array([[-1.0, -1.0]]); b_ub = np.array([-1.0])
+        fast = _lp.linprog(c, a_ub, b_ub, bounds=[(0.0, None), (0.0, None)])
+        assert _lp._FAST is True and fast.status == 0
+        assert "scipy.optimize" not in sys.modules and "scipy.linalg" not in sys.modules, sorted(
+            m for m in sys.modules if m.startswith("scipy."))
+        import scipy.optimize
+        from scipy.optimize._highspy import _core
+        assert _core is core
+        ref = scipy.optimize.linprog(c, A_ub=a_ub, b_ub=b_ub, bounds=[(0.0, None)] * 2, method="highs-ds")
+        assert ref.fun == fast.fun and np.array_equal(ref.x, fast.x)
+        print("OK")
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    if "NOCORE" in out.stdout:
+        pytest.skip("this SciPy has no scipy.optimize._highspy._core")
+    assert out.stdout.strip().endswith("OK")

@@ -49,15 +49,64 @@ def _scipy_linprog():
     return linprog
 
 
+_CORE_NAME = "scipy.optimize._highspy._core"
+
+
+def _load_core_alone():
+    """SciPy's HiGHS extension module loaded by itself, without running ``scipy/optimize/__init__.py``, or None.
+
+    ``import scipy.optimize`` costs a fresh process ~0.33 s (it imports ``scipy.linalg``, ``scipy.sparse`` and
+    parses docstrings for its array-API decorators), of which the LPs need none: the extension module is
+    self-contained (its own pybind11 types).  It is loaded from its file under its own dotted name and kept in
+    ``sys.modules``, so a later ``import scipy.optimize`` finds and reuses the same module object (tested).  Any
+    failure (a different layout, a SciPy whose extension imports its package) returns None and the caller imports
+    the package as usual (docs/decisions.md D67)."""
+    import importlib.machinery
+    import importlib.util
+    import os
+    import sys
+
+    if _CORE_NAME in sys.modules:
+        return sys.modules[_CORE_NAME]
+    try:
+        spec = importlib.util.find_spec("scipy")
+        if spec is None or not spec.submodule_search_locations:
+            return None
+        folder = os.path.join(list(spec.submodule_search_locations)[0], "optimize", "_highspy")
+        paths = [os.path.join(folder, "_core" + sfx) for sfx in importlib.machinery.EXTENSION_SUFFIXES]
+        path = next((q for q in paths if os.path.isfile(q)), None)
+        if path is None:
+            return None
+        core_spec = importlib.util.spec_from_file_location(_CORE_NAME, path)
+        module = importlib.util.module_from_spec(core_spec)
+        sys.modules[_CORE_NAME] = module
+        try:
+            core_spec.loader.exec_module(module)
+        except BaseException:
+            sys.modules.pop(_CORE_NAME, None)
+            raise
+        return module
+    except Exception:  # noqa: BLE001 - only a missed speed-up: the package import below still works
+        return None
+
+
 def _highs_core():
     """SciPy's bundled HiGHS module when it has the array interface jshape uses, else None."""
-    try:
-        from scipy.optimize._highspy import _core
-    except ImportError:
+    core = _load_core_alone()
+    if core is None:
+        try:
+            from scipy.optimize._highspy import _core as core
+        except ImportError:
+            return None
+    if not all(hasattr(core, name) for name in ("_Highs", "HighsModelStatus")):
         return None
-    if not all(hasattr(_core, name) for name in ("_Highs", "HighsModelStatus")):
-        return None
-    return _core
+    return core
+
+
+def check_available():
+    """Raise the ImportError naming SciPy when no LP solver can be had (the fast core or ``linprog``)."""
+    if _highs_core() is None:
+        _scipy_linprog()
 
 
 _CORE = None

@@ -231,7 +231,7 @@ def family_minimum(rule, terms, *, cells=1024, refine=64):
 # ============================================================================ the band LP
 def _linprog():
     """jshape's HiGHS LP call (:func:`jshape.design._lp.linprog`); an ImportError naming SciPy when it is missing."""
-    _lp._scipy_linprog()
+    _lp.check_available()
     return _lp.linprog
 
 

@@ -595,8 +595,22 @@ def _initial_multipliers(km, y, data, ctx):
 
     A = jax.jacfwd(station)(jnp.zeros_like(lam0))
     g0 = station(jnp.zeros_like(lam0))
-    lam = jnp.linalg.lstsq(A, -g0)[0]
-    return jnp.concatenate([x, lam])
+    return jnp.concatenate([x, _least_squares(A, -g0)])
+
+
+def _least_squares(A, b):
+    """argmin |A lam - b| by the normal equations, Tikhonov-shifted by 1e-13 max diag(A^T A) (zero columns --
+    inactive multipliers -- get 0, the minimum-norm choice) and one step of iterative refinement, in plain
+    ``jax.numpy`` (:func:`~jshape.design.solver.spd_solve`): no LAPACK call, so the KKT Newton export skips
+    jaxlib's LAPACK initialisation (D61, D67).  Only the Newton's *start* for the multipliers: the KKT residual
+    it then solves to 1e-15 decides the answer."""
+    from .solver import spd_solve
+
+    H = A.T @ A
+    d = jnp.diag(H)
+    H = H + (1e-13 * jnp.max(d, initial=0.0) + 1e-300) * jnp.eye(H.shape[0])
+    lam = spd_solve(H, A.T @ b)
+    return lam + spd_solve(H, A.T @ (b - A @ lam))
 
 
 def _kkt_newton_fn(km, y0, data, ctx, max_iter=400):
@@ -646,8 +660,8 @@ def _kernel_sources():
     """What the convex path's kernels are built from (an edit to any makes their shipped exports stale)."""
     from .solver import lm_solve, spd_solve
 
-    return (_kkt_newton_fn, _scan_curves_fn, _reduced_cost_fn, _initial_multipliers, kkt_residual, _parts,
-            _curve_values, _split, _n_primal, _fn_curves, convex_blocks, KernelModel, KKTData, C.mode_pole,
+    return (_kkt_newton_fn, _scan_curves_fn, _reduced_cost_fn, _initial_multipliers, _least_squares, kkt_residual,
+            _parts, _curve_values, _split, _n_primal, _fn_curves, convex_blocks, KernelModel, KKTData, C.mode_pole,
             C.Context, lm_solve, spd_solve)
 
 
