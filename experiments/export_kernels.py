@@ -59,6 +59,17 @@ def scan_workloads():
     print("  band scans", file=sys.stderr)
 
 
+def plant_workloads():
+    """The decay fit of ``plants.simulated_vibration`` at the README's flexible-link structure."""
+    from jshape import commands, plants, shapers
+
+    link = plants.flexible_link()
+    mode, = plants.linear_modes(link)
+    cmd = commands.shaped(shapers.zvd(mode.omega, mode.zeta), distance=0.3927)
+    plants.simulated_vibration(link, cmd, 5.0, 5e-4)
+    print("  decay fits", file=sys.stderr)
+
+
 def main():
     t0 = time.perf_counter()
     for old in _exported.manifest().copy():
@@ -72,6 +83,7 @@ def main():
     convex_workloads()
     command_workloads()
     scan_workloads()
+    plant_workloads()
     _exported.RECORDING = None
     for key, (kernel, tree, leaves, static) in sorted(recorded.items()):
         path = _exported.write_recorded(key, kernel, tree, leaves, static)

@@ -313,10 +313,14 @@ def insensitivity(x, omega, zeta, vtol, spec):
 
 
 def all_kinds_value(x, omega, zeta, vtol, spec):
-    """Every kind from one scan: dict kind -> value, plus ``lo``, ``hi``, ``model_ok`` (``spec.kind`` ignored)."""
+    """Every kind from one scan: dict kind -> value, plus ``lo``, ``hi``, ``model_ok`` and ``probe`` (V at r = 1
+    and at the window's two ends, for :class:`~jshape.insensitivity.BandInfo`: in the same program, so a concrete
+    call compiles nothing else; D68) (``spec.kind`` ignored)."""
     lo, hi, ok = edges(x, omega, zeta, vtol, spec)
+    V = vibration_curve(x, omega, zeta)
+    probe = jax.lax.stop_gradient(jax.vmap(V)(jnp.asarray([1.0, spec.window[0], spec.window[1]])))
     return {"contiguous": hi - lo, "symmetric": width("symmetric", lo, hi),
-            "total": total_measure(x, omega, zeta, vtol, spec), "lo": lo, "hi": hi, "model_ok": ok}
+            "total": total_measure(x, omega, zeta, vtol, spec), "lo": lo, "hi": hi, "model_ok": ok, "probe": probe}
 
 
 def _all_kinds_sources():
@@ -357,14 +361,16 @@ def bucketed(x):
     if m == n:
         return x
     pad = m - n
-    return Shaper(jnp.asarray(np.concatenate([a, np.zeros(pad)])),
-                  jnp.asarray(np.concatenate([t, np.full(pad, t.min())])))
+    # padded on the host, sent with one transfer (jnp.asarray of a NumPy array compiles a copy program, D57)
+    return Shaper(*jax.device_put((np.concatenate([a, np.zeros(pad)]), np.concatenate([t, np.full(pad, t.min())]))))
 
 
 def _strong(v):
     """A concrete scalar as a strongly typed float64 array (weak-typed Python floats would compile a second
     program for the same shapes)."""
-    return v if isinstance(v, jax.core.Tracer) else jnp.asarray(v, dtype=float)
+    if isinstance(v, jax.core.Tracer) or (isinstance(v, jax.Array) and v.dtype == np.float64 and not v.weak_type):
+        return v
+    return np.asarray(v, dtype=np.float64)  # a host scalar: no eager conversion program (D57)
 
 
 def _scan_args(x, omega, zeta, vtol):

@@ -139,7 +139,10 @@ def _probe(x, omega, zeta, r):
 
 
 def _info(x, omega, zeta, vtol, window, hump_tol, lo, hi, ok, values):
-    v = np.asarray(_probe(x, omega, zeta, jnp.asarray([1.0, window[0], window[1]])), dtype=float)
+    if "probe" in values:  # the every-kind scan evaluates them in its own program
+        v = np.asarray(values["probe"], dtype=float)
+    else:
+        v = np.asarray(_probe(x, omega, zeta, np.asarray([1.0, window[0], window[1]])), dtype=float)
     thresh = float(vtol) * (1.0 + hump_tol)
     lo, hi, ok = float(lo), float(hi), bool(ok)
     return BandInfo(float(vtol), window, float(v[0]), ok, lo, hi, ok and lo == window[0], ok and hi == window[1],

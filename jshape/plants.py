@@ -879,11 +879,10 @@ def residual_amplitude(trajectory, output, after, *, settle=0.0, omega=None, zet
         w = (t >= after + settle).astype(float)
     om = None if omega is None else _f(omega)
     ze = None if omega is None else _f(0.0 if zeta is None else zeta)
-    return _residual_amplitude(t, y, w, after, om, ze, fit == "fixed", iters)
+    return _residual_amplitude(t, y, w, after, om, ze, fixed=fit == "fixed", iters=iters)
 
 
-@functools.partial(jax.jit, static_argnames=("fixed", "iters"))
-def _residual_amplitude(t, y, w, after, omega, zeta, fixed, iters):
+def _residual_amplitude_fn(t, y, w, after, omega, zeta, fixed, iters):
     cols = y.reshape(y.shape[0], -1)
     ncol = cols.shape[1]
 
@@ -905,12 +904,36 @@ def _residual_amplitude(t, y, w, after, omega, zeta, fixed, iters):
     return amps.reshape(y.shape[1:])
 
 
+def _residual_amplitude_sources():
+    """What the decay fit's program is built from (an edit to either module makes its shipped exports stale)."""
+    import sys
+
+    from . import _exported
+
+    return _exported.module_sources(sys.modules[__name__], _est)
+
+
+def _shape_keyed_residual_amplitude():
+    from . import _exported
+
+    return _exported.ShapeKeyed("residual_amplitude", _residual_amplitude_fn, _residual_amplitude_sources,
+                                static_argnames=("fixed", "iters"))
+
+
+#: The decay fit behind :func:`residual_amplitude` / :func:`simulated_vibration`: jitted, and exported ahead of
+#: time for the README's flexible-link structure (jshape/_exported.py; its tracing was 0.36 s of a fresh
+#: process, D68).
+_residual_amplitude = _shape_keyed_residual_amplitude()
+
+
 def _unshaped_like(command):
     """The unshaped step of the same distance, built with the command's pytree structure when it is a
     shaper (or a step-based shaped command), so the reference simulation reuses the compiled program."""
     def lone(sh):
-        amps = jnp.zeros_like(sh.amplitudes).at[..., 0].set(jnp.sum(sh.amplitudes, axis=-1))
-        return Shaper(amps, jnp.zeros_like(sh.times))
+        xp = _v.namespace(sh.amplitudes, sh.times)  # concrete: host arithmetic, no eager programs (D57)
+        a = xp.asarray(sh.amplitudes)
+        first = xp.arange(a.shape[-1]) == 0
+        return Shaper(xp.where(first, xp.sum(a, axis=-1, keepdims=True), 0.0), xp.zeros_like(xp.asarray(sh.times)))
 
     if isinstance(command, Shaper):
         return lone(command)
@@ -961,4 +984,6 @@ def simulated_vibration(plant, command, t_end, dt, *, output=None, settle=None, 
             ref_traj = simulate(plant, _unshaped_like(command), t_end, dt)
             reference = residual_amplitude(ref_traj, output, 0.0, settle=settle, omega=omega, zeta=zeta, fit=fit,
                                            stride=stride)
-    return amp / reference
+    if _v.is_traced((amp, reference)):
+        return amp / reference
+    return jax.device_put(np.asarray(amp) / np.asarray(reference))  # concrete: host division, no eager program

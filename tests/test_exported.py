@@ -35,11 +35,12 @@ def test_exported_and_traced_kernels_agree():
 def test_shape_keyed_kernels_are_current():
     """Every export of the shape-keyed kernels (convex KKT Newton, curve scan, reduced cost; command optimiser) has the
     fingerprint of today's code; fails after an edit: re-run experiments/export_kernels.py."""
-    from jshape.design import command_opt, convex  # noqa: F401  (registers the kernels)
+    from jshape import plants  # noqa: F401  (registers the kernels)
+    from jshape.design import command_opt, convex  # noqa: F401
 
     entries = {k: v for k, v in _exported.manifest().items() if v.get("kernel")}
     assert {v["kernel"] for v in entries.values()} == {"kkt_newton", "scan_curves", "reduced_cost", "command_run",
-                                                       "all_kinds"}
+                                                       "all_kinds", "residual_amplitude"}
     for key, entry in entries.items():
         kernel = _exported.KERNELS[entry["kernel"]]
         assert entry["sources"] == _exported.source_hash(kernel.sources()), \
@@ -167,3 +168,29 @@ def test_band_scan_exports_run_for_the_readme_moves_and_equal_the_jitted_scan():
         b = K._all_kinds.jitted(*args, spec=spec)
         for k in ("contiguous", "symmetric", "total", "lo", "hi", "model_ok"):
             assert np.array_equal(np.asarray(a[k]), np.asarray(b[k])), k
+
+
+def test_decay_fit_export_runs_for_the_readme_plant_and_equals_the_jitted_fit():
+    """D68: the README's flexible-link ``simulated_vibration`` meets the shipped export of the decay fit, which gives
+    the jitted fit's amplitude bit for bit (the fit itself is checked against SciPy in tests/test_plants.py and
+    tests/test_estimate.py through this same entry)."""
+    from jshape import commands, plants, shapers
+
+    link = plants.flexible_link()
+    mode, = plants.linear_modes(link)
+    cmd = commands.shaped(shapers.zvd(mode.omega, mode.zeta), distance=0.3927)
+    traj = plants.simulate(link, cmd, t_end=5.0, dt=5e-4)
+    fit = plants._residual_amplitude
+    saved = _exported.RECORDING
+    _exported.RECORDING = rec = {}
+    try:
+        a = plants.residual_amplitude(traj, link.vibration_output, cmd.duration, settle=plants._settle_time(link),
+                                      omega=mode.omega, zeta=mode.zeta, fit="free")
+    finally:
+        _exported.RECORDING = saved
+    (key,) = rec
+    assert _exported.manifest().get(key), "no export of the decay fit for the README's structure"
+    assert fit._exports.get(key) is not None, "the export was not used"
+    _, tree, leaves, static = rec[key]
+    b = fit.jitted(*jax.tree_util.tree_unflatten(tree, leaves), **static)
+    assert np.array_equal(np.asarray(a), np.asarray(b))

@@ -209,6 +209,7 @@ def test_front_points_are_honest(small_front):
 def test_front_without_scipy(monkeypatch, small_front):
     monkeypatch.setitem(sys.modules, "scipy.optimize", None)   # import scipy.optimize now raises ImportError
     # ... and so does its HiGHS module, which jshape otherwise loads by itself (D67)
+    monkeypatch.setitem(sys.modules, "scipy.optimize._highspy", None)
     monkeypatch.setitem(sys.modules, "scipy.optimize._highspy._core", None)
     with pytest.raises(ImportError, match="scipy"):
         F.pareto_front("positive", [0.5], counts=(2,))

@@ -49,6 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import _exported
+from .. import validation as _v
 from ..types import pytree_dataclass
 from . import constraints as C
 from .certificates import Terms, _linprog, band_samples, family_minimum
@@ -448,27 +449,31 @@ def _ordered_curves(curves):
         c for c in curves if not isinstance(c, C.LinearCurve))
 
 
+_CURVE_FIELDS = ("ratio", "r0", "r1", "z0", "z1", "level", "lo", "hi")
+
+
 def kernel_model(problem, blocks):
     """:class:`KernelModel` of a problem's convex blocks (works with concrete or traced values)."""
     rule, zeros, curves = blocks
-    mus = [jnp.reshape(jnp.asarray(z.mu), (-1,)) for z in zeros]
+    data = [c for c in curves if isinstance(c, C.LinearCurve)]
+    xp = _v.namespace([z.mu for z in zeros], [[getattr(c, f) for f in _CURVE_FIELDS] for c in data])
+    mus = [xp.reshape(xp.asarray(z.mu), (-1,)) for z in zeros]
     ks = [k for z in zeros for k in z.orders]
     nz = len(ks)
     Zb = _bucket(max(nz, 1), (2, 4, 8, 12, 16, 24, 32))
-    zmu = jnp.concatenate(mus + [jnp.zeros(Zb - nz, complex)]) if mus else jnp.zeros(Zb, complex)
+    zmu = xp.concatenate(mus + [xp.zeros(Zb - nz, complex)]) if mus else xp.zeros(Zb, complex)
     zk = np.asarray(ks + [0] * (Zb - nz), dtype=np.int32)
-    data = [c for c in curves if isinstance(c, C.LinearCurve)]
     nc = len(data)
     Cb = _bucket(max(nc, 1), (1, 2, 4, 8, 16))
 
     def col(name):
-        vals = [jnp.asarray(getattr(c, name), dtype=float) for c in data]
-        return jnp.stack(vals + [jnp.asarray(0.0)] * (Cb - nc)) if vals else jnp.zeros(Cb)
+        vals = [xp.asarray(getattr(c, name), dtype=float) for c in data]
+        return xp.stack(vals + [xp.asarray(0.0)] * (Cb - nc)) if vals else xp.zeros(Cb)
 
     has_fn = len(data) < len(curves)
     kmax = max(ks, default=0)
-    return KernelModel(zmu, zk, np.arange(Zb) < nz, col("ratio"), col("r0"), col("r1"), col("z0"), col("z1"),
-                       col("level"), col("lo"), col("hi"), np.arange(Cb) < nc, float(rule[1]),
+    return KernelModel(zmu, zk, np.arange(Zb) < nz, *(col(f) for f in _CURVE_FIELDS), np.arange(Cb) < nc,
+                       float(rule[1]),
                        *_partial_sum_box(rule)[:1],
                        int(max(kmax, 1) if kmax <= 4 else kmax) if kmax else 0, nc, problem if has_fn else None)
 
@@ -713,8 +718,7 @@ def _find_touches(km, ctx, times, amps, curves, rel=0.03, grid=4001, ends=False)
     a[: len(amps)], s[: len(times)] = amps, times
     act = np.arange(N) < len(times)
     g = np.linspace(0.0, 1.0, grid)
-    excess = np.asarray(_scan_curves(km, jnp.asarray(a), jnp.asarray(s), jnp.asarray(act),
-                                     len(times) - 1, ctx, jnp.asarray(g)))
+    excess = np.asarray(_scan_curves(km, a, s, act, len(times) - 1, ctx, g))  # NumPy in: no copy programs
     touches = []
     for c, cv in enumerate(curves):
         u = cv.lo + g * (cv.hi - cv.lo)
@@ -937,7 +941,7 @@ def polish(problem, ctx, times, amps, blocks, *, max_rounds=12, gap=0.0, simplif
         # 4. reduced cost of an extra impulse anywhere in [0, D] (positive rule)
         if rule[0] == "positive":
             tg = np.linspace(0.0, float(s[-1]), 2049)
-            rc = np.asarray(_reduced_cost(km, jnp.asarray(y), data, ctx, jnp.asarray(tg)))
+            rc = np.asarray(_reduced_cost(km, np.asarray(y), data, ctx, tg))
             state["reduced_cost"] = float(rc.min())
             j = int(np.argmin(rc))
             tried = state.setdefault("tried", [])

@@ -610,7 +610,7 @@ def _kkt_polish(family, kind, D, zeta, vtol, seed):
     t, a = np.asarray(st["times"]) / c, np.asarray(st["amps"])
     if family == "um" and not _in_family("um", a):
         return None
-    x = Shaper(jnp.asarray(a), jnp.asarray(t))
+    x = Shaper(np.asarray(a, float), np.asarray(t, float))  # host arrays into the scan: no copy programs (D57)
     ins, edges = _exact_one(x, zeta, vtol, kind)
     kkt = {"touches": list(st["touches"]), "ps": X._active_partial_sums(rule, a, tol=1e-9), "h": float(st["h"]),
            "rule": rule, "prox": float(st.get("prox", 0.0)), "D": float(D)}
@@ -621,7 +621,7 @@ def _kkt_polish(family, kind, D, zeta, vtol, seed):
 def _exact_one(x, zeta, vtol, kind):
     """Exact insensitivity (``kind``) and edges of one shaper with times in T_d (jshape.insensitivity kernel)."""
     omega = 2.0 * np.pi / np.sqrt(1.0 - zeta**2)
-    out = K.all_kinds(x, jnp.asarray(omega), jnp.asarray(zeta), jnp.asarray(vtol), _spec("contiguous"))
+    out = K.all_kinds(x, omega, zeta, vtol, _spec("contiguous"))
     return float(out[kind]), np.asarray([float(out["lo"]), float(out["hi"])])
 
 
@@ -846,7 +846,7 @@ def _front_core(family, d, vtol, kind, zeta, counts, seeds, bound, on_fail, key,
                 low, at = bounds[i], i
             elif low < bounds[i]:
                 bounds[i], certs[i] = low, certs[at]
-    front = Front(family, kind, d, ins, edges, Shaper(jnp.asarray(amps), jnp.asarray(times)), n_imp,
+    front = Front(family, kind, d, ins, edges, Shaper(*jax.device_put((np.asarray(amps), np.asarray(times)))), n_imp,
                   bounds, np.isfinite(bounds), residual, closed & (residual <= 1e-9), iters, vtol, zeta,
                   tuple(certs))
     say(f"[{family}/{kind}] done in {time.perf_counter() - t0:.1f} s")

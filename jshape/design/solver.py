@@ -199,11 +199,13 @@ class Problem:
 
 
 def make_context(zeta=0.0, vtol=0.05, ratio=None):
-    """Context from per-mode damping ratios (scalar or [m]), vtol and frequency ratios."""
-    zeta = jnp.atleast_1d(jnp.asarray(zeta, dtype=float))
-    ratio = jnp.ones_like(zeta) if ratio is None else jnp.atleast_1d(jnp.asarray(ratio, dtype=float))
-    zeta, ratio = jnp.broadcast_arrays(zeta, ratio)
-    return C.Context(zeta=zeta, ratio=ratio, vtol=jnp.asarray(vtol, dtype=float))
+    """Context from per-mode damping ratios (scalar or [m]), vtol and frequency ratios (NumPy arrays when all
+    are concrete, D57: eager jax.numpy compiled five small programs per fresh process here)."""
+    xp = _v.namespace(zeta, vtol, ratio)
+    zeta = xp.atleast_1d(xp.asarray(zeta, dtype=float))
+    ratio = xp.ones_like(zeta) if ratio is None else xp.atleast_1d(xp.asarray(ratio, dtype=float))
+    zeta, ratio = xp.broadcast_arrays(zeta, ratio)
+    return C.Context(zeta=zeta, ratio=ratio, vtol=xp.asarray(vtol, dtype=float))
 
 
 # ----------------------------------------------------------------------------- results
