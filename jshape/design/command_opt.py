@@ -727,8 +727,9 @@ def _run_counts(taus, omega, zeta, vtol, kind, distance, cons, sh_amp, sh_time, 
     masks = rows(_masks(C)[None, :, None, :])
     tau_r = rows(taus[:, None, None])
     bnd_r = {k: rows(v[:, None, None]) for k, v in bounds.items()}
-    scalars = tuple(jnp.asarray(a, float) for a in (distance, omega, zeta, vtol))
-    sh = (jnp.asarray(sh_amp), jnp.asarray(sh_time))
+    # host arrays into the kernel (D57, D68): jnp.asarray would compile a conversion program per argument
+    scalars = tuple(np.asarray(a, np.float64) for a in (distance, omega, zeta, vtol))
+    sh = (np.asarray(sh_amp, np.float64), np.asarray(sh_time, np.float64))
     rng = np.random.default_rng(seed)
     init = _init_params(rng, (B, C, S), Km, spread)
     gain = np.ones((B, C, S))
@@ -739,9 +740,9 @@ def _run_counts(taus, omega, zeta, vtol, kind, distance, cons, sh_amp, sh_time, 
 
     def call(init, gain, w, joint):
         flat = {k: _flat(v, B, C, S) for k, v in init.items()}
-        args = (flat, _flat(gain, B, C, S), masks, tau_r, *scalars, bnd_r, jnp.asarray(w), *sh,
-                jnp.asarray(float(lr)), jnp.asarray(joint), jnp.asarray(joint and cont),
-                jnp.asarray(kind == "symmetric"))
+        args = (flat, _flat(gain, B, C, S), masks, tau_r, *scalars, bnd_r, np.asarray(w, np.float64), *sh,
+                np.asarray(float(lr)), np.asarray(bool(joint)), np.asarray(bool(joint and cont)),
+                np.asarray(kind == "symmetric"))
         out = map_rows(_run, n_devices, args, (True,) * 4 + (False,) * 4 + (True,) + (False,) * 7, lanes=_LANES,
                        spec=spec)
         out = jax.tree.map(lambda a: np.asarray(a).reshape((B, C, S) + a.shape[1:]), out)
@@ -803,9 +804,9 @@ def _select(res, b, tau, omega, zeta, vtol, kind, distance, sh_amp, sh_time, sha
     Km = res["d"].shape[-1]
     x = res["x"][b, c, i]
     # the winner exactly as scored (the padded layout's first K slots): no rebuild, nothing compiled
-    cmd = Segmented(jnp.asarray(float(distance)), jnp.asarray(res["d"][b, c, i, :K]),
-                    jnp.asarray(res["f"][b, c, i, :K]), jnp.asarray(x[:K]), jnp.asarray(x[Km:Km + K]))
-    full = Shaped(cmd, Shaper(jnp.asarray(sh_amp), jnp.asarray(sh_time))) if shaped else cmd
+    cmd = Segmented(*jax.device_put((np.asarray(float(distance)), np.asarray(res["d"][b, c, i, :K]),
+                                     np.asarray(res["f"][b, c, i, :K]), np.asarray(x[:K]), np.asarray(x[Km:Km + K]))))
+    full = Shaped(cmd, Shaper(*jax.device_put((np.asarray(sh_amp), np.asarray(sh_time))))) if shaped else cmd
     ins = {k: float(res["insensitivities"][b, c, i, j]) for j, k in enumerate(KINDS)}
     jumps = res["jumps"][b, c, i, :K + 1]
     gain = float(np.sum(np.abs(sh_amp)))
