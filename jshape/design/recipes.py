@@ -373,7 +373,7 @@ def _flat(fn):
 #: The family kernels shipped pre-exported: name -> (lanes function, whether the output carries ``reached``,
 #: XLA options).  Single solves compile at backend optimisation level 0 (compile time dominates them); the table
 #: kernels (ladder, corrector) at the default level (their run time dominates a 301-zeta table: 2x faster).
-EXPORTED = {"solve_lanes": ("_solve_lanes", True, FAST_COMPILE), "ladder_lanes": ("_ladder_lanes", False, None),
+EXPORTED = {"solve_lanes": ("_solve_lanes", True, FAST_COMPILE), "ladder_lanes": ("_ladder_lanes", True, None),
             "correct_lanes": ("_correct_lanes", False, None)}
 _JITTED = {}
 
@@ -520,7 +520,9 @@ _CORRECT_CHUNK = 64
 
 
 def _ladder_lanes(spec, zl, v, xa, va, ita):
-    """Sequential continuation along the ladder zl (node k from node k - 1), one scan; returns results."""
+    """Sequential continuation along the ladder zl (node k from node k - 1), one scan; returns (results, s): s[k]
+    is the fraction of the step into node k the path reached (1: converged; at the first failed node, the last
+    root on its path -- the node's result -- sits at zl[k - 1] + s[k] (zl[k] - zl[k - 1]); 0 after it)."""
     p = P.PaddedProblem(spec)
     closed = spec.closed_kind > 0
     x0 = jnp.where(closed, P.closed_anchor(spec, v), xa)
@@ -546,13 +548,14 @@ def _ladder_lanes(spec, zl, v, xa, va, ita):
             alive, lambda: _continue(p, x0_, make_context(z0, v), make_context(zz, v), 1, 30, guess=guess,
                                      return_s=True),
             lambda: (x0_, jnp.asarray(0), jnp.asarray(0.0)))
-        return ((xn, x0_, x1_), (zz, z0, z1), k + 1, alive & (s >= 1.0)), (xn, it)
+        return ((xn, x0_, x1_), (zz, z0, z1), k + 1, alive & (s >= 1.0)), (xn, it, s)
 
-    _, (X, its) = jax.lax.scan(step, ((x1, x1, x1), (zl[0], zl[0], zl[0]), jnp.asarray(1), s1 >= 1.0), zl[1:])
+    _, (X, its, S) = jax.lax.scan(step, ((x1, x1, x1), (zl[0], zl[0], zl[0]), jnp.asarray(1), s1 >= 1.0), zl[1:])
     X = jnp.concatenate([x1[None], X])
     its = jnp.concatenate([jnp.atleast_1d(it1), its])
+    S = jnp.concatenate([jnp.atleast_1d(jnp.clip(s1, 0.0, 1.0)), jnp.clip(S, 0.0, 1.0)])
     return jax.vmap(lambda x, z, it: _result(p, x, make_context(z, v), jnp.asarray(1.0), ita + it,
-                                             jnp.asarray(1), method="continuation"))(X, zl, its)
+                                             jnp.asarray(1), method="continuation"))(X, zl, its), S
 
 
 #: Nodes of the zeta ladder (fixed, so one compiled / exported ladder serves every table).
@@ -577,16 +580,14 @@ def _ladder(fam, om, z, v, xa, ita, nva):
     """Shared-vtol batches: sequential continuation along a coarse zeta ladder, cubic interpolation of
     its roots as seeds, one vmapped Newton correction; lanes that fail fall back to per-element
     continuation, except those above the ladder's last converged node when a later node failed (the
-    branch ends there: they are flagged in one pass, from one probe lane continued alone)."""
+    branch ends there: they are flagged in one pass, from a probe ladder of their lowest zeta, D69)."""
     zn = np.asarray(z)
     zmax = float(zn.max())
     L = _LADDER_NODES
     zl = np.linspace(0.0, zmax, L)
     vl = float(np.asarray(v)[0])
     spec = _spec(fam.name)
-    lad = _kernel_call("ladder_lanes", spec, (zl, np.float64(vl), np.asarray(xa, np.float64),
-                                              np.float64(_VTOL_ANCHOR), np.int64(ita)))
-    lad = _unpad(fam, jax.tree_util.tree_map(np.asarray, lad))
+    lad, _ = _ladder_call(fam, spec, zl, vl, xa, ita)
     okl = np.asarray(lad.converged)
     K = L if okl.all() else int(np.argmin(okl))  # converged prefix of the ladder (the branch may end)
     if K < 4:
@@ -626,17 +627,19 @@ def _ladder(fam, om, z, v, xa, ita, nva):
         sub, sub_reached = _run_from_anchor(fam, om[ib], z[ib], v[ib], _steps(fam, z[ib], v[ib], None), xa, ita, nva)
         reached[ib] = np.asarray(sub_reached)
         res = _put_lanes(res, sub, ib)
-    # lanes beyond the ladder's last converged node: the lowest of them is continued on its own from the anchor (one
-    # lane); if that path also stops, every such lane carries its last root and end point (where the branch
-    # ends, diagnosed like any per-element path); if it converges, the ladder's stop was not the branch's end and
-    # every such lane gets its own continuation
+    # lanes beyond the ladder's last converged node: the lowest of them is reached by a path of its own from the
+    # anchor (a second ladder, on [0, its zeta]); if that path also stops, every such lane carries its last root and
+    # end point (where the branch ends, diagnosed like any per-element path); if it converges, the ladder's stop was
+    # not the branch's end and every such lane gets its own continuation
     beyond = ~np.asarray(res.converged) & (zn > z_last)
     if beyond.any():
         ib = np.flatnonzero(beyond)
         om_, z_, v_ = np.asarray(om, float), np.asarray(z, float), np.asarray(v, float)
         j = ib[np.argmin(zn[ib])]
-        one, one_reached = _run_from_anchor(fam, om_[[j]], z_[[j]], v_[[j]], _steps(fam, z_[[j]], v_[[j]], None),
-                                            xa, ita, nva)
+        one, one_reached = _ladder_probe(fam, spec, float(zn[j]), vl, xa, ita, om_[j])
+        if one is None:  # the probe ladder failed at its first nodes: the lone lane's own continuation decides
+            one, one_reached = _run_from_anchor(fam, om_[[j]], z_[[j]], v_[[j]],
+                                                _steps(fam, z_[[j]], v_[[j]], None), xa, ita, nva)
         if bool(np.asarray(one.converged)[0]):
             sub, sub_reached = _run_from_anchor(fam, om_[ib], z_[ib], v_[ib], _steps(fam, z_[ib], v_[ib], None),
                                                 xa, ita, nva)
@@ -650,6 +653,33 @@ def _ladder(fam, om, z, v, xa, ita, nva):
             res = dataclasses.replace(res, shaper=Shaper(A, T), frequencies=F)
             reached[ib] = np.asarray(one_reached)[0]
     return res, reached
+
+
+def _ladder_call(fam, spec, zl, vl, xa, ita):
+    """The exported ladder on nodes ``zl`` at vtol ``vl``: (unpadded NumPy results, path fractions s)."""
+    args = (np.asarray(zl, np.float64), np.float64(vl), np.asarray(xa, np.float64), np.float64(_VTOL_ANCHOR),
+            np.int64(ita))
+    lad, S = _kernel_call("ladder_lanes", spec, args)
+    return _unpad(fam, jax.tree_util.tree_map(np.asarray, lad)), np.asarray(S)
+
+
+def _ladder_probe(fam, spec, zj, vl, xa, ita, omega):
+    """Whether the branch reaches ``zj``, from a path of its own: a second ladder of the same nodes count on
+    [0, zj] (one lane; a per-element continuation of the lane costs ~20x more at a fold, each of its 16 padded
+    lanes halving its step 24 times).  Returns (one-element result, reached [1, 2]) like :func:`_run_from_anchor`:
+    the root at ``zj`` when the probe's path gets there, else the last root on it and the (zeta, vtol) it
+    reached; None when the probe stopped before its fourth node (the caller continues the lane itself)."""
+    zl = np.linspace(0.0, zj, _LADDER_NODES)
+    lad, S = _ladder_call(fam, spec, zl, vl, xa, ita)
+    ok = np.asarray(lad.converged)
+    K = len(zl) if ok.all() else int(np.argmin(ok))
+    if K < 4:
+        return None, None
+    k = min(K, len(zl) - 1)
+    zr = zl[-1] if K == len(zl) else zl[K - 1] + float(S[K]) * (zl[K] - zl[K - 1])
+    one = jax.tree_util.tree_map(lambda a: np.asarray(a)[k:k + 1], lad)
+    one = dataclasses.replace(one, shaper=Shaper(one.shaper.amplitudes, one.shaper.times / float(omega)))
+    return one, np.asarray([[zr, vl]])
 
 
 def _steps(fam, zetas, vtols, steps):
