@@ -12,6 +12,15 @@ from jshape.design.solver import make_context
 RNG = np.random.default_rng(9)
 
 
+def _random_point(p):
+    """A random decision of the family Problem ``p`` (ordered times, ordered free frequencies) and context."""
+    x = RNG.uniform(0.05, 0.9, p.n_unknowns)
+    i = 0 if p.amplitudes is not None else p.n
+    x[i: i + p.n - 1] = np.sort(RNG.uniform(0.05, p.n / 2, p.n - 1))
+    x[i + p.n - 1:] = np.sort(RNG.uniform(0.3, 2.0, p.n_free))
+    return x, make_context(RNG.uniform(0, 0.3), RNG.uniform(0.01, 0.2))
+
+
 @jax.jit
 def padded_values(spec, x, ctx):
     pp = P.PaddedProblem(spec)
@@ -25,11 +34,7 @@ def test_padded_problem_matches_the_family_problem(name):
     spec = P.family_spec(fam)
     own = jax.jit(lambda x, ctx: (p.residual(x, ctx), jnp.max(p.inequality(x, ctx)), p.violation(x, ctx)))
     for _ in range(3):
-        x = RNG.uniform(0.05, 0.9, p.n_unknowns)
-        i = 0 if p.amplitudes is not None else p.n
-        x[i: i + p.n - 1] = np.sort(RNG.uniform(0.05, p.n / 2, p.n - 1))
-        x[i + p.n - 1:] = np.sort(RNG.uniform(0.3, 2.0, p.n_free))
-        ctx = make_context(RNG.uniform(0, 0.3), RNG.uniform(0.01, 0.2))
+        x, ctx = _random_point(p)
         xp = P.to_padded(fam, x)
         np.testing.assert_allclose(P.from_padded(fam, xp), x, rtol=0, atol=0)
         r, g, viol = (np.asarray(a) for a in padded_values(spec, jnp.asarray(xp), ctx))
@@ -55,11 +60,7 @@ def test_written_out_jacobian_matches_autodiff_of_the_family_problem(name):
     spec = P.family_spec(fam)
     own = jax.jit(jax.jacfwd(p.residual))
     for _ in range(3):
-        x = RNG.uniform(0.05, 0.9, p.n_unknowns)
-        i = 0 if p.amplitudes is not None else p.n
-        x[i: i + p.n - 1] = np.sort(RNG.uniform(0.05, p.n / 2, p.n - 1))
-        x[i + p.n - 1:] = np.sort(RNG.uniform(0.3, 2.0, p.n_free))
-        ctx = make_context(RNG.uniform(0, 0.3), RNG.uniform(0.01, 0.2))
+        x, ctx = _random_point(p)
         J = np.asarray(padded_jacobian(spec, jnp.asarray(P.to_padded(fam, x)), ctx))
         ref = np.asarray(own(jnp.asarray(x), ctx))
         m, act = ref.shape[0], np.asarray(spec.x_act)
