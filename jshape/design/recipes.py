@@ -395,8 +395,20 @@ def _kernel_call(name, spec, args):
             _JITTED[name] = jax.jit(globals()[lanes], compiler_options=options) if options else \
                 jax.jit(globals()[lanes])
         return _JITTED[name](spec, *args)
-    leaves = fn(*jax.tree_util.tree_leaves(spec), *args)
+    leaves = fn(*_device_leaves(spec), *args)
     return jax.tree_util.tree_unflatten(_result_tree(reached), leaves)
+
+
+_DEVICE_LEAVES = {}
+
+
+def _device_leaves(spec):
+    """A family spec's leaves on the device, sent once per spec object (the ~20 NumPy leaves were transferred on
+    every kernel call: ~0.08 ms of each, six calls per 301-zeta table)."""
+    hit = _DEVICE_LEAVES.get(id(spec))
+    if hit is None or hit[0] is not spec:
+        hit = _DEVICE_LEAVES[id(spec)] = (spec, jax.device_put(jax.tree_util.tree_leaves(spec)))
+    return hit[1]
 
 
 def export_examples():
