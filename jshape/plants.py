@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import functools
 import math
+import sys
 import warnings
 from typing import Any
 
@@ -48,6 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .types import Mode, Shaper, pytree_dataclass
+from . import _exported
 from . import commands as _cmd
 from . import estimate as _est
 from . import validation as _v
@@ -906,24 +908,14 @@ def _residual_amplitude_fn(t, y, w, after, omega, zeta, fixed, iters):
 
 def _residual_amplitude_sources():
     """What the decay fit's program is built from (an edit to either module makes its shipped exports stale)."""
-    import sys
-
-    from . import _exported
-
     return _exported.module_sources(sys.modules[__name__], _est)
-
-
-def _shape_keyed_residual_amplitude():
-    from . import _exported
-
-    return _exported.ShapeKeyed("residual_amplitude", _residual_amplitude_fn, _residual_amplitude_sources,
-                                static_argnames=("fixed", "iters"))
 
 
 #: The decay fit behind :func:`residual_amplitude` / :func:`simulated_vibration`: jitted, and exported ahead of
 #: time for the README's flexible-link structure (jshape/_exported.py; its tracing was 0.36 s of a fresh
 #: process, D68).
-_residual_amplitude = _shape_keyed_residual_amplitude()
+_residual_amplitude = _exported.ShapeKeyed("residual_amplitude", _residual_amplitude_fn, _residual_amplitude_sources,
+                                           static_argnames=("fixed", "iters"))
 
 
 def _unshaped_like(command):

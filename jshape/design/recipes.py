@@ -344,8 +344,8 @@ def _kernel_sources():
     from . import solver as S
 
     return (_solve_lanes, _ladder_lanes, _correct_lanes, P.PaddedProblem, P.closed_anchor, P.FamilySpec,
-            P.family_spec, S.lm_solve, S.spd_solve, S._jacobian_of, S._continue, S._lerp_ctx, S._implicit, S._valid, S._result,
-            S._to_shaper, S.SolveResult, S.make_context, C.Context, C.Decision, Shaper)
+            P.family_spec, S.lm_solve, S.spd_solve, S._jacobian_of, S._continue, S._lerp_ctx, S._implicit,
+            S._valid, S._result, S._to_shaper, S.SolveResult, S.make_context, C.Context, C.Decision, Shaper)
 
 
 @functools.lru_cache(maxsize=None)
@@ -555,7 +555,7 @@ def _ladder_lanes(spec, zl, v, xa, va, ita):
                 + x2_ * ((zz - z0) * (zz - z1) / (d02 * d12)))
         guess = jnp.where(k >= 3, quad, jnp.where(k >= 2, lin, x0_))
         # once a node fails the path has ended (only the converged prefix is used): later nodes are skipped
-        # instead of each burning its 24 retries (a real branch, as 3H-EI's near 0.275: 72 -> ~30 ms)
+        # instead of each burning its 24 retries (a real branch end, as 3H-EI's near 0.275: 72 -> 15 ms)
         xn, it, s = jax.lax.cond(
             alive, lambda: _continue(p, x0_, make_context(z0, v), make_context(zz, v), 1, 30, guess=guess,
                                      return_s=True),
