@@ -46,25 +46,27 @@ def test_padded_problem_matches_the_family_problem(name):
 
 
 @jax.jit
-def padded_jacobian(spec, x, ctx):
-    return P.PaddedProblem(spec).jacobian(x, ctx)
+def padded_jacobians(spec, x, ctx):
+    """The written-out Jacobian and ``jax.jacfwd`` of the same padded residual: one program per size tier, shared
+    by every family (the residual itself equals each family's own Problem residual, the test above)."""
+    pp = P.PaddedProblem(spec)
+    return pp.jacobian(x, ctx), jax.jacfwd(pp.residual)(x, ctx)
 
 
 @pytest.mark.parametrize("name", sorted(R.FAMILIES))
-def test_written_out_jacobian_matches_autodiff_of_the_family_problem(name):
-    """D66: the padded problem's hand-written Jacobian against ``jax.jacfwd`` of the family's own Problem
-    residual (constraints.py, a separate implementation) at random points; the unused slots' rows and
-    columns are the identity / zero."""
+def test_written_out_jacobian_matches_autodiff(name):
+    """D66: the padded problem's hand-written Jacobian against forward-mode autodiff of its residual at random
+    points, to 1e-13 of max |J| (an independent derivation of the same derivative: chain rule by hand vs JAX's
+    jvp rules); the unused slots' rows are the identity and their columns zero."""
     fam = R.FAMILIES[name]
     p = fam.problem
     spec = P.family_spec(fam)
-    own = jax.jit(jax.jacfwd(p.residual))
+    act = np.asarray(spec.x_act)
+    m = int(act.sum())
     for _ in range(3):
         x, ctx = _random_point(p)
-        J = np.asarray(padded_jacobian(spec, jnp.asarray(P.to_padded(fam, x)), ctx))
-        ref = np.asarray(own(jnp.asarray(x), ctx))
-        m, act = ref.shape[0], np.asarray(spec.x_act)
+        J, ref = (np.asarray(a) for a in padded_jacobians(spec, jnp.asarray(P.to_padded(fam, x)), ctx))
         scale = max(1.0, np.max(np.abs(ref)))
-        np.testing.assert_allclose(J[:m][:, act], ref, rtol=0, atol=1e-13 * scale)
+        np.testing.assert_allclose(J, ref, rtol=0, atol=1e-13 * scale)
         np.testing.assert_array_equal(J[:m][:, ~act], 0.0)
         np.testing.assert_array_equal(J[m:], np.eye(act.size)[~act])
