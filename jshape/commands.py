@@ -328,7 +328,7 @@ def segmented_cprvpr(distances, durations, omega, zeta=0.0):
     durations = xp.asarray(durations, dtype=float)
     R, c0, c1, c2 = _cprvpr_coefficients(distances, durations, omega, zeta, xp)
     starts = xp.cumsum(durations, axis=-1) - durations
-    return TrigSegments(*(jnp.asarray(a) for a in (starts, durations, R, c0, c1, c2)))
+    return TrigSegments(*_v.device_arrays(starts, durations, R, c0, c1, c2))
 
 
 def _check_move(distance, duration, omega, zeta):

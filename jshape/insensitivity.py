@@ -182,7 +182,7 @@ def _spec(kind, window, n_grid, hump_tol, max_crossings):
 
 
 def _floats(omega, zeta, vtol):
-    return jnp.asarray(omega, float), jnp.asarray(zeta, float), jnp.asarray(vtol, float)
+    return _v.device_arrays(omega, zeta, vtol, dtype=float)
 
 
 def insensitivity(x, omega, zeta=0.0, vtol=0.05, kind="contiguous", *, window=(0.0, 2.0), n_grid=8001,

@@ -255,7 +255,7 @@ class SecondOrder:
         return jnp.concatenate([xn, vn])
 
 
-_GL_X, _GL_W = (jnp.asarray(a) for a in np.polynomial.legendre.leggauss(4))
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(4)  # host constants: no program compiled at import
 
 
 def second_order(omega, zeta=0.0, base_excited=False, gains=None):

@@ -39,7 +39,7 @@ def _checked(omega, zeta, vtol=_NO_VTOL):
 
 def _shaper(amps, times):
     """The Shaper of NumPy (concrete) or traced arrays, as JAX arrays (a transfer, no compilation)."""
-    return Shaper(jnp.asarray(amps), jnp.asarray(times))
+    return Shaper(*_v.device_arrays(amps, times))
 
 
 def _damped_period(omega, zeta, xp):

@@ -31,6 +31,20 @@ def namespace(*values):
     return jnp if is_traced(values) else np
 
 
+def device_arrays(*values, dtype=None):
+    """The values as JAX arrays: concrete ones (NumPy, Python scalars) with one ``jax.device_put`` -- where
+    ``jnp.asarray`` of a host value compiles a small conversion program per shape and dtype (D57, D68) -- traced
+    ones through ``jnp.asarray``.  ``dtype`` (optional) converts first, on the host."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    if is_traced(values):
+        return tuple(jnp.asarray(v, dtype=dtype) for v in values)
+    if dtype is None and all(isinstance(v, jax.Array) for v in values):
+        return tuple(values)  # already on the device
+    return tuple(jax.device_put(tuple(np.asarray(v, dtype=dtype) for v in values)))
+
+
 def _concrete(x, name="value"):
     if is_traced(x):
         return None

@@ -71,7 +71,7 @@ def residual_vibration(x, omega, zeta=0.0):
     _v.check_positive("omega", omega)
     _v.check_zeta(zeta)
     xp = _v.namespace(x, omega, zeta) if type(x) is Shaper else jnp  # a concrete shaper: on the host (D57)
-    return jnp.asarray(_vibration_at_pole(x, pole(omega, zeta, xp), xp))
+    return _v.device_arrays(_vibration_at_pole(x, pole(omega, zeta, xp), xp))[0]
 
 
 @functools.partial(jax.jit, static_argnames=("chunk_size", "n_devices"))

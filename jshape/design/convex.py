@@ -1209,12 +1209,12 @@ def to_result(problem, out, omega):
 
     T0 = 2.0 * np.pi / omega
     gap = out.duration / out.bound - 1.0 if out.bound > 0 and np.isfinite(out.duration) else math.inf
+    amps, times, resid, dur, conv, its, freqs, n_valid, bound, gap_, cert, kkt = _v.device_arrays(
+        out.amplitudes, out.times * T0, out.residual, out.duration, out.converged, out.iterations, np.zeros((0,)),
+        int(out.converged), out.bound * T0, gap, bool(out.converged and gap <= CERTIFIED_GAP), out.kkt_residual)
     return SolveResult(
-        shaper=Shaper(jnp.asarray(out.amplitudes), jnp.asarray(out.times * T0)),
-        residual=jnp.asarray(out.residual), objective=jnp.asarray(out.duration), converged=jnp.asarray(out.converged),
-        iterations=jnp.asarray(out.iterations), frequencies=jnp.zeros((0,)), n_valid=jnp.asarray(int(out.converged)),
-        name=problem.name, duration_bound=jnp.asarray(out.bound * T0), gap=jnp.asarray(gap),
-        certified=jnp.asarray(bool(out.converged and gap <= CERTIFIED_GAP)), kkt_residual=jnp.asarray(out.kkt_residual),
+        shaper=Shaper(amps, times), residual=resid, objective=dur, converged=conv, iterations=its, frequencies=freqs,
+        n_valid=n_valid, name=problem.name, duration_bound=bound, gap=gap_, certified=cert, kkt_residual=kkt,
         method="convex", note=_note(out))
 
 
