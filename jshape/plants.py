@@ -752,8 +752,7 @@ def _merged_times(bps, dt, n_steps):
     return merged, pos_g
 
 
-@functools.partial(jax.jit, static_argnames=("n_steps", "method"))
-def _simulate(plant, command, dt, n_steps, method):
+def _simulate_fn(plant, command, dt, n_steps, method):
     merged, pos_g = _merged_times(breakpoints(command), dt, n_steps)
     y0 = plant.initial_state(command)
 
@@ -770,7 +769,7 @@ def _simulate(plant, command, dt, n_steps, method):
     states = jnp.concatenate([y0[None], ys], axis=0)[pos_g]
     t = jnp.arange(n_steps + 1, dtype=float) * dt
     outs = jax.vmap(lambda tt, s: plant.outputs(tt, s, command))(t, states)
-    return Trajectory(t, states, outs)
+    return {"t": t, "states": states, "outputs": outs}  # a dict of arrays: the exported form (D68)
 
 
 def simulate(plant, command, t_end, dt, *, method="auto"):
@@ -833,7 +832,8 @@ def simulate(plant, command, t_end, dt, *, method="auto"):
         elif rho * dt > 1.0:
             warnings.warn(f"dt={dt!r} samples the fastest mode ({rho:.4g} rad/s) with fewer than 6 points per period",
                           RuntimeWarning, stacklevel=2)
-    return _simulate(plant, command, dt, n_steps, method)
+    out = _simulate(plant, command, dt, n_steps=n_steps, method=method)
+    return Trajectory(out["t"], out["states"], out["outputs"])
 
 
 # ---------------------------------------------------------------- residual vibration from a simulation
@@ -906,15 +906,17 @@ def _residual_amplitude_fn(t, y, w, after, omega, zeta, fixed, iters):
     return amps.reshape(y.shape[1:])
 
 
-def _residual_amplitude_sources():
-    """What the decay fit's program is built from (an edit to either module makes its shipped exports stale)."""
-    return _exported.module_sources(sys.modules[__name__], _est)
+def _plant_sources():
+    """What the simulation and decay-fit programs are built from: every function and class of the modules they
+    trace through (an edit to any makes their shipped exports stale)."""
+    return _exported.module_sources(sys.modules[__name__], _est, _cmd, sys.modules[Shaper.__module__])
 
 
-#: The decay fit behind :func:`residual_amplitude` / :func:`simulated_vibration`: jitted, and exported ahead of
-#: time for the README's flexible-link structure (jshape/_exported.py; its tracing was 0.36 s of a fresh
-#: process, D68).
-_residual_amplitude = _exported.ShapeKeyed("residual_amplitude", _residual_amplitude_fn, _residual_amplitude_sources,
+#: The simulation behind :func:`simulate` and the decay fit behind :func:`residual_amplitude` /
+#: :func:`simulated_vibration`: jitted, and exported ahead of time for the README's flexible-link structure
+#: (jshape/_exported.py; their tracing was ~0.45 s of a fresh process, D68).
+_simulate = _exported.ShapeKeyed("simulate", _simulate_fn, _plant_sources, static_argnames=("n_steps", "method"))
+_residual_amplitude = _exported.ShapeKeyed("residual_amplitude", _residual_amplitude_fn, _plant_sources,
                                            static_argnames=("fixed", "iters"))
 
 

@@ -40,7 +40,7 @@ def test_shape_keyed_kernels_are_current():
 
     entries = {k: v for k, v in _exported.manifest().items() if v.get("kernel")}
     assert {v["kernel"] for v in entries.values()} == {"kkt_newton", "scan_curves", "reduced_cost", "command_run",
-                                                       "all_kinds", "residual_amplitude"}
+                                                       "all_kinds", "residual_amplitude", "simulate"}
     for key, entry in entries.items():
         kernel = _exported.KERNELS[entry["kernel"]]
         assert entry["sources"] == _exported.source_hash(kernel.sources()), \
@@ -171,15 +171,26 @@ def test_band_scan_exports_run_for_the_readme_moves_and_equal_the_jitted_scan():
 
 
 def test_decay_fit_export_runs_for_the_readme_plant_and_equals_the_jitted_fit():
-    """D68: the README's flexible-link ``simulated_vibration`` meets the shipped export of the decay fit, which gives
-    the jitted fit's amplitude bit for bit (the fit itself is checked against SciPy in tests/test_plants.py and
+    """D68: the README's flexible-link ``simulate`` and ``simulated_vibration`` meet the shipped exports of the
+    simulation and the decay fit, which give the jitted programs' trajectory and amplitude bit for bit (the fit itself is checked against SciPy in tests/test_plants.py and
     tests/test_estimate.py through this same entry)."""
     from jshape import commands, plants, shapers
 
     link = plants.flexible_link()
     mode, = plants.linear_modes(link)
     cmd = commands.shaped(shapers.zvd(mode.omega, mode.zeta), distance=0.3927)
-    traj = plants.simulate(link, cmd, t_end=5.0, dt=5e-4)
+    saved = _exported.RECORDING
+    _exported.RECORDING = rec = {}
+    try:
+        traj = plants.simulate(link, cmd, t_end=5.0, dt=5e-4)
+    finally:
+        _exported.RECORDING = saved
+    (key,) = rec  # the simulation ships exported too, and equals its jitted program
+    assert plants._simulate._exports.get(key) is not None, "the simulation's export was not used"
+    _, tree, leaves, static = rec[key]
+    ref = plants._simulate.jitted(*jax.tree_util.tree_unflatten(tree, leaves), **static)
+    assert np.array_equal(np.asarray(traj.states), np.asarray(ref["states"]))
+    assert np.array_equal(np.asarray(traj.tip_deflection), np.asarray(ref["outputs"]["tip_deflection"]))
     fit = plants._residual_amplitude
     saved = _exported.RECORDING
     _exported.RECORDING = rec = {}
