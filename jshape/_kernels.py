@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _exported
+from . import validation as _v
 from .types import Shaper
 
 #: Insensitivity kinds (module doc of :mod:`jshape.insensitivity`).
@@ -361,8 +362,7 @@ def bucketed(x):
     if m == n:
         return x
     pad = m - n
-    # padded on the host, sent with one transfer (jnp.asarray of a NumPy array compiles a copy program, D57)
-    return Shaper(*jax.device_put((np.concatenate([a, np.zeros(pad)]), np.concatenate([t, np.full(pad, t.min())]))))
+    return Shaper(*_v.device_arrays(np.concatenate([a, np.zeros(pad)]), np.concatenate([t, np.full(pad, t.min())])))
 
 
 def _strong(v):

@@ -978,6 +978,5 @@ def simulated_vibration(plant, command, t_end, dt, *, output=None, settle=None, 
             ref_traj = simulate(plant, _unshaped_like(command), t_end, dt)
             reference = residual_amplitude(ref_traj, output, 0.0, settle=settle, omega=omega, zeta=zeta, fit=fit,
                                            stride=stride)
-    if _v.is_traced((amp, reference)):
-        return amp / reference
-    return jax.device_put(np.asarray(amp) / np.asarray(reference))  # concrete: host division, no eager program
+    xp = _v.namespace(amp, reference)  # concrete: a host division, no eager program
+    return _v.device_arrays(xp.asarray(amp) / xp.asarray(reference))[0]

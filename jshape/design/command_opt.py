@@ -804,9 +804,9 @@ def _select(res, b, tau, omega, zeta, vtol, kind, distance, sh_amp, sh_time, sha
     Km = res["d"].shape[-1]
     x = res["x"][b, c, i]
     # the winner exactly as scored (the padded layout's first K slots): no rebuild, nothing compiled
-    cmd = Segmented(*jax.device_put((np.asarray(float(distance)), np.asarray(res["d"][b, c, i, :K]),
-                                     np.asarray(res["f"][b, c, i, :K]), np.asarray(x[:K]), np.asarray(x[Km:Km + K]))))
-    full = Shaped(cmd, Shaper(*jax.device_put((np.asarray(sh_amp), np.asarray(sh_time))))) if shaped else cmd
+    cmd = Segmented(*_v.device_arrays(float(distance), res["d"][b, c, i, :K], res["f"][b, c, i, :K], x[:K],
+                                      x[Km:Km + K]))
+    full = Shaped(cmd, Shaper(*_v.device_arrays(sh_amp, sh_time))) if shaped else cmd
     ins = {k: float(res["insensitivities"][b, c, i, j]) for j, k in enumerate(KINDS)}
     jumps = res["jumps"][b, c, i, :K + 1]
     gain = float(np.sum(np.abs(sh_amp)))

@@ -846,7 +846,7 @@ def _front_core(family, d, vtol, kind, zeta, counts, seeds, bound, on_fail, key,
                 low, at = bounds[i], i
             elif low < bounds[i]:
                 bounds[i], certs[i] = low, certs[at]
-    front = Front(family, kind, d, ins, edges, Shaper(*jax.device_put((np.asarray(amps), np.asarray(times)))), n_imp,
+    front = Front(family, kind, d, ins, edges, Shaper(*_v.device_arrays(amps, times)), n_imp,
                   bounds, np.isfinite(bounds), residual, closed & (residual <= 1e-9), iters, vtol, zeta,
                   tuple(certs))
     say(f"[{family}/{kind}] done in {time.perf_counter() - t0:.1f} s")
