@@ -124,6 +124,17 @@ def reciprocal(z):
     return jax.lax.complex(x * m, -y * m)
 
 
+def sum_last(terms):
+    """Sum over the last axis of ``terms`` as a matrix-vector product with ones (D71).
+
+    XLA's CPU backend fuses an elementwise producer into the reduction that consumes it and emits that fusion
+    as a scalar loop: a segment transform's [poles, segments] terms summed by ``jnp.sum(..., axis=-1)`` ran
+    3x slower than the same terms contracted by a dot, which keeps the producer a vectorised loop fusion
+    (64 x 4096 M-CPRVPR4 surface 50 -> 16 ms).  Same sum up to the order of additions.
+    """
+    return jnp.matmul(terms, jnp.ones(terms.shape[-1], terms.dtype))
+
+
 def phi1_shared(x, *ys):
     """(phi1(x + i y) for y in ``ys``): :func:`phi1`'s formula for arguments that share their real part.
 

@@ -263,7 +263,7 @@ class TrigSegments(_Command):
         f0, fp, fm = K.phi1_shared(jnp.real(lam) * d, y * d, (y + R) * d, (y - R) * d)
         e_plus, e_minus = d * fp, d * fm
         seg = self.c0 * d * f0 + self.c1 * 0.5 * (e_plus + e_minus) + self.c2 * (e_plus - e_minus) * (-0.5j)
-        return jnp.sum(K.cexp(lam * self.starts) * seg, axis=-1)
+        return K.sum_last(K.cexp(lam * self.starts) * seg)
 
     def _local(self, t):
         t = _as_float(t)[..., None]

@@ -111,7 +111,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=20)
     ap.add_argument("--quad-subset", dest="quad_subset", type=int, default=256)
-    ap.add_argument("--out", default=OUT)
+    ap.add_argument("--out", default=OUT, help="markdown page ('' to skip; its dated sections are kept)")
     opts = ap.parse_args(argv)
 
     cmd = command()
@@ -167,9 +167,17 @@ def main(argv=None):
     ]
     text = "\n".join(lines)
     print(text)
-    os.makedirs(os.path.dirname(opts.out), exist_ok=True)
+    if not opts.out:
+        return
+    # the dated "## ..." sections below the generated table are the page's history: keep them
+    history = ""
+    if os.path.exists(opts.out):
+        old = open(opts.out).read()
+        cut = old.find("\n## ")
+        history = old[cut:] if cut >= 0 else ""
+    os.makedirs(os.path.dirname(opts.out) or ".", exist_ok=True)
     with open(opts.out, "w") as fh:
-        fh.write(text)
+        fh.write(text.rstrip("\n") + "\n" + history)
     print(f"wrote {opts.out}")
 
 
