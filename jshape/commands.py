@@ -723,7 +723,7 @@ class Segmented(_Command):
         f0, fp, fm = K.phi1_shared(z * w * u, y, y + R * u, y - R * u)
         e_plus, e_minus = u * fp, u * fm
         seg = tr.c0 * u * f0 + tr.c1 * 0.5 * (e_plus + e_minus) + tr.c2 * (e_plus - e_minus) * (-0.5j)
-        q = jnp.sum(K.cexp(nu * tr.starts) * seg, axis=-1)
+        q = K.sum_last(K.cexp(nu * tr.starts) * seg)
         return -jnp.imag(mu * jnp.exp(mu * t) * q) / wd
 
     def max_deflection(self, omega, zeta=0.0, n=2001):
