@@ -22,7 +22,9 @@ turns on JAX's file lock (``filelock``) around every read and write, which is
 what makes the cache safe with several processes at once (pytest-xdist
 workers, a sweep over many processes): without the lock JAX writes entries in
 place and a concurrent reader can meet a half-written file
-(``docs/decisions.md``, D15).  JAX's cache keys include the JAX, jaxlib and
+(``docs/decisions.md``, D15).  JAX's bounded cache also scans the whole directory on every write (O(entries),
+0.12 s at 3,900 entries); for jshape's directory the size is kept in a sidecar file under the same lock
+instead, and the full scan with JAX's eviction runs only near the bound (D72).  JAX's cache keys include the JAX, jaxlib and
 XLA versions and the compile options, so entries never go stale across
 upgrades.  A directory that cannot be created or written leaves the cache off
 (silently: it is an optimisation, never a requirement).
@@ -88,4 +90,80 @@ def configure():
     jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_TIME_S)
     if bounded:
         jax.config.update("jax_compilation_cache_max_size", MAX_SIZE_BYTES)
+        _install_tracked_cache(path)
     return str(path)
+
+
+# ----------------------------------------------------------------------------- O(1) bookkeeping on writes (D72)
+#: Sidecar file, in the cache directory, holding the total size of the entries (bytes) and the writes since the
+#: last full scan; read and written under JAX's own file lock.
+SIZE_FILE = ".jshape-size"
+#: A full scan of the directory at least every this many writes (entries written by other tools are counted
+#: then).
+RESCAN_EVERY = 1024
+
+
+def _tracked_cache_class():
+    """A subclass of JAX's bounded ``LRUCache`` that keeps the directory's size in :data:`SIZE_FILE`.
+
+    JAX's ``LRUCache.put`` globs the whole directory, stats every entry and reads its access-time file on every
+    write, under the lock (D64): 0.12 s per write with 3,900 entries on this machine, paid by every compile that
+    is stored.  Here a write reads and updates the sidecar instead (same lock), and the full scan -- JAX's own
+    eviction -- runs only when the tracked size would pass the bound, when the sidecar is missing or unreadable,
+    or every :data:`RESCAN_EVERY` writes.  Entries, keys, locking and eviction order are JAX's. ``None`` when
+    JAX's private module is not what this was written against (the cache then works as JAX ships it).
+    """
+    try:
+        from jax._src import lru_cache
+        base = lru_cache.LRUCache
+        suffix = lru_cache._CACHE_SUFFIX
+        if not all(hasattr(base, name) for name in ("put", "get", "_evict_if_needed")):
+            return None
+    except (ImportError, AttributeError):  # pragma: no cover - depends on the JAX version
+        return None
+
+    class TrackedLRUCache(base):
+        def _read_size(self):
+            try:
+                size, writes = (int(v) for v in (self.path / SIZE_FILE).read_text().split())
+                return size, writes
+            except (OSError, ValueError):
+                return None
+
+        def _write_size(self, size, writes):
+            tmp = self.path / f"{SIZE_FILE}.{os.getpid()}"
+            tmp.write_text(f"{size} {writes}\n")
+            os.replace(tmp, self.path / SIZE_FILE)  # atomic: a reader never meets half a number
+
+        def _evict_if_needed(self, *, additional_size: int = 0) -> None:
+            if not self.eviction_enabled:
+                return
+            known = self._read_size()
+            if known is not None and known[1] < RESCAN_EVERY and known[0] + additional_size <= self.max_size:
+                self._write_size(known[0] + additional_size, known[1] + 1)
+                return
+            super()._evict_if_needed(additional_size=additional_size)
+            size = sum(p.stat().st_size for p in self.path.glob(f"*{suffix}"))
+            self._write_size(size + additional_size, 0)
+
+    TrackedLRUCache.__name__ = TrackedLRUCache.__qualname__ = "TrackedLRUCache"
+    return TrackedLRUCache
+
+
+def _install_tracked_cache(path: Path) -> bool:
+    """Make JAX build its file cache for ``path`` (jshape's directory only) from :func:`_tracked_cache_class`."""
+    try:
+        from jax._src import compilation_cache as cc
+    except ImportError:  # pragma: no cover
+        return False
+    tracked = _tracked_cache_class()
+    if tracked is None or not hasattr(cc, "get_file_cache") or not hasattr(cc, "LRUCache"):
+        return False
+    base, own = cc.LRUCache, str(path)
+
+    def cache_class(cache_path, *args, **kwargs):
+        cls = tracked if str(cache_path) == own else base
+        return cls(cache_path, *args, **kwargs)
+
+    cc.LRUCache = cache_class
+    return True

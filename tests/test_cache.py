@@ -21,8 +21,10 @@ import jshape
 from jshape import shapers
 value = float(jshape.insensitivity(shapers.zv(1.0, 0.0), 1.0, 0.0, vtol=0.05))
 assert abs(value - 4 / math.pi * math.asin(0.05)) < 1e-9  # undamped ZV: closed form
+from jax._src import compilation_cache
 print("CHILD " + json.dumps({"jshape": jshape.cache_dir, "jax": jax.config.jax_compilation_cache_dir,
-                              "min_time": jax.config.jax_persistent_cache_min_compile_time_secs, "hits": len(hits)}))
+                              "min_time": jax.config.jax_persistent_cache_min_compile_time_secs, "hits": len(hits),
+                              "cache_class": type(compilation_cache._cache).__name__}))
 """
 
 
@@ -49,6 +51,71 @@ def _entries(path):
     return [f for f in os.listdir(path) if not f.startswith(".")]
 
 
+def _sidecar(path):
+    from jshape import _cache
+
+    size, writes = open(os.path.join(path, _cache.SIZE_FILE)).read().split()
+    return int(size), int(writes)
+
+
+def _entry_bytes(path):
+    return sum(os.path.getsize(os.path.join(path, f)) for f in os.listdir(path) if f.endswith("-cache"))
+
+
+def test_the_tracked_cache_evicts_exactly_as_jax_does_with_one_scan_per_eviction(tmp_path, monkeypatch):
+    """Same puts and gets on JAX's LRUCache and on jshape's subclass: the same entries survive at every step.
+
+    The bound (6,000 bytes) is passed several times by entries of 700-1,600 bytes, with reads in between that
+    change the least-recently-used order; JAX's class (the reference) scans on every write, the subclass only
+    when its sidecar says the bound would be passed (counted), and its sidecar always equals the directory's size.
+    """
+    from jax._src.lru_cache import LRUCache
+
+    from jshape import _cache
+
+    tracked = _cache._tracked_cache_class()
+    assert tracked is not None and issubclass(tracked, LRUCache)
+    scans = {"tracked": 0, "jax": 0}
+    scan = LRUCache._evict_if_needed
+
+    def counting(self, **kw):
+        scans["tracked" if isinstance(self, tracked) else "jax"] += 1
+        return scan(self, **kw)
+
+    monkeypatch.setattr(LRUCache, "_evict_if_needed", counting)
+    ref, mine = LRUCache(str(tmp_path / "ref"), max_size=6000), tracked(str(tmp_path / "mine"), max_size=6000)
+    sizes = [700 + (137 * k) % 900 for k in range(24)]
+    evicting = 0
+    for k, n in enumerate(sizes):
+        before = _entry_bytes(tmp_path / "mine")
+        for c in (ref, mine):
+            c.put(f"k{k}", bytes([k]) * n)
+            if k % 3 == 2:
+                assert c.get(f"k{k - 2}") is not None  # an old entry becomes the most recently used
+        evicting += before + n > 6000
+        assert sorted(_entries(tmp_path / "ref")) == sorted(_entries(tmp_path / "mine"))
+        assert _sidecar(tmp_path / "mine")[0] == _entry_bytes(tmp_path / "mine") <= 6000
+    assert evicting >= 5
+    assert scans["jax"] == len(sizes)                       # the reference scans on every write
+    assert scans["tracked"] == evicting + 1                 # once to start the sidecar, then only to evict
+
+
+def test_the_tracked_cache_rescans_a_stale_sidecar(tmp_path):
+    """Entries another tool wrote (the sidecar does not know them) are counted at the periodic rescan."""
+    from jshape import _cache
+
+    tracked = _cache._tracked_cache_class()
+    c = tracked(str(tmp_path), max_size=10**9)
+    c.put("a", b"x" * 100)
+    (tmp_path / "foreign-cache").write_bytes(b"y" * 50)  # written behind the sidecar's back (JAX's layout)
+    (tmp_path / "foreign-atime").write_bytes((1).to_bytes(8, "little"))
+    assert _sidecar(tmp_path) == (100, 0)
+    with open(tmp_path / _cache.SIZE_FILE, "w") as f:
+        f.write(f"100 {_cache.RESCAN_EVERY}\n")  # the write counter is due
+    c.put("b", b"z" * 10)
+    assert _sidecar(tmp_path) == (160, 0) == (_entry_bytes(tmp_path), 0)
+
+
 def test_jshape_cache_dir_is_used_and_a_second_process_loads_what_the_first_compiled(tmp_path):
     from jshape import _cache
 
@@ -56,6 +123,9 @@ def test_jshape_cache_dir_is_used_and_a_second_process_loads_what_the_first_comp
     first = _child(JSHAPE_CACHE_DIR=d)
     assert first["jshape"] == d and first["jax"] == d and first["min_time"] == _cache.MIN_COMPILE_TIME_S < 1.0
     assert _entries(d), "nothing was written to the cache"
+    # jshape's directory is kept by the size-tracking subclass (D72), whose sidecar holds the entries' total size
+    assert first["cache_class"] == "TrackedLRUCache"
+    assert _sidecar(d)[0] == _entry_bytes(d)
     second = _child(JSHAPE_CACHE_DIR=d)
     assert second["hits"] >= 1 and second["hits"] > first["hits"]
 
@@ -68,6 +138,7 @@ def test_no_cache_and_a_users_own_jax_cache_are_respected(tmp_path):
     user = _child(JAX_COMPILATION_CACHE_DIR=mine, JSHAPE_CACHE_DIR=str(tmp_path / "not-this"))
     # jshape takes the user's directory and leaves JAX's own threshold (1 s) alone
     assert user["jshape"] == mine and user["jax"] == mine and user["min_time"] == 1.0
+    assert user["cache_class"] == "LRUCache"  # JAX's own cache class for the user's directory
     assert not (tmp_path / "not-this").exists()
 
 
