@@ -32,7 +32,8 @@ variants (not part of jshape, to find where the time goes)
     with the expm1 identity and XLA's sin/cos (jshape's own segment transform now
     takes the same identity on polynomial sin/cos, its three phi1 sharing one real
     exponential, and evaluates the surface in separately dispatched chunks that
-    use both cores, D59; the factorised boundary exponentials of D36 are retired).
+    use both cores, D59, and sums the segments with a dot, which keeps XLA's elementwise loop vectorised, D71;
+    the factorised boundary exponentials of D36 are retired).
 
 Prints medians over ``--repeats`` runs, each implementation's ratio to NumPy
 and its max abs difference from NumPy.  Usage::
@@ -358,7 +359,7 @@ def main(argv=None):
     print("\nratios are numpy median / implementation median (> 1: faster than NumPy); compile/1st = first call minus median")
     print(f"summary: jshape.sensitivity_surface is {ratio_shaper:.2f}x NumPy for ZVDDD (target 5x: "
           f"{'reached' if ratio_shaper >= 5 else 'not reached'}) and {ratio_cmd:.2f}x for M-CPRVPR4 (target 10x: "
-          f"{'reached' if ratio_cmd >= 10 else 'not reached'}; D59); "
+          f"{'reached' if ratio_cmd >= 10 else 'not reached'}; D71); "
           f"the factorised-grid formulation reaches {ratio_fact:.1f}x (JAX) / {ratio_fact_np:.1f}x (NumPy) for ZVDDD")
     return 0
 
