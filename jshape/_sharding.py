@@ -7,7 +7,9 @@ Sharded batches equal the one-device batch bit for bit (tests/test_sharding.py, 
 """
 from __future__ import annotations
 
+import concurrent.futures
 import functools
+import os
 
 import jax
 import numpy as np
@@ -26,6 +28,35 @@ def resolve_devices(shard):
     if n > count:
         raise ValueError(f"shard={n} is invalid: allowed range is 1..{count} (available devices)")
     return n
+
+
+def host_threads():
+    """CPU cores this process may use (its affinity mask where the platform has one)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # pragma: no cover - platforms without sched_getaffinity
+        return max(1, os.cpu_count() or 1)
+
+
+def _run_blocks_threaded(fn, blocks, static):
+    """Outputs (NumPy) of ``fn`` on each block, the blocks run concurrently from a pool of host threads (D73).
+
+    One CPU device runs the programs dispatched from one thread one after another, and a block of small
+    arrays keeps a single core busy; dispatched from different threads, the same executions overlap (two
+    32-row blocks of the command search in the time of one).  The first block is dispatched from the
+    calling thread before any other, so its program is compiled or loaded once (dispatch is asynchronous: it
+    returns before the block runs); every block is the same program on its own rows, so the result is the one
+    of the sequential loop, bit for bit (tests/test_sharding.py).
+    """
+    to_host = lambda out: jax.tree.map(np.asarray, out)  # noqa: E731
+    workers = min(len(blocks), host_threads())
+    if workers <= 1:
+        return [to_host(fn(*b, **static)) for b in blocks]
+    first = fn(*blocks[0], **static)
+    with concurrent.futures.ThreadPoolExecutor(workers, thread_name_prefix="jshape-rows") as pool:
+        futures = [pool.submit(to_host, first)] + [pool.submit(lambda b: to_host(fn(*b, **static)), b)
+                                                   for b in blocks[1:]]
+        return [f.result() for f in futures]
 
 
 @functools.lru_cache(maxsize=None)
@@ -62,6 +93,11 @@ def map_rows(fn, n_devices, args, row_mask, *, lanes, **static):
         return a if m == n else np.concatenate([a, np.repeat(a[-1:], m - n, axis=0)])
 
     args = tuple(jax.tree.map(pad, a) if r else a for a, r in zip(args, row_mask))
+    if n_devices == 1:
+        blocks = [tuple(jax.tree.map(lambda a: a[i:i + lanes], a) if r else a for a, r in zip(args, row_mask))
+                  for i in range(0, m, lanes)]
+        outs = _run_blocks_threaded(fn, blocks, static)
+        return jax.tree.map(lambda *a: np.concatenate(a)[:n], *outs)
     devices = jax.devices()[:n_devices]
     outs = []
     for b, i in enumerate(range(0, m, lanes)):

@@ -106,3 +106,28 @@ def test_shard_beyond_the_device_count_is_a_clear_error():
         optimize_commands([1.0], omega=6.0, max_segments=2, shard=n)
     with pytest.raises(ValueError, match=f"shard={n} is invalid"):
         pareto_front("positive", [1.0], bound=False, shard=n)
+
+
+def test_map_rows_on_one_device_runs_blocks_from_threads_with_the_sequential_result():
+    """Blocks dispatched from a pool of host threads (D73): one trace (every block has the same shape, the last
+    one padded), the rows back in order, and each block equal bit for bit to the same program called block by
+    block in a plain loop."""
+    import jax
+    import jax.numpy as jnp
+
+    from jshape import _sharding
+
+    traces = []
+
+    def rows(x, scale):
+        traces.append(1)  # runs at trace time only
+        return {"y": jnp.sin(x * scale) @ jnp.ones((x.shape[-1],)), "x": x}
+
+    fn = jax.jit(jax.vmap(rows, in_axes=(0, None)))
+    x = np.random.default_rng(0).normal(size=(23, 5))   # 23 rows in blocks of 4: 6 blocks, the last padded
+    out = _sharding.map_rows(fn, 1, (x, np.float64(1.7)), (True, False), lanes=4)
+    assert len(traces) == 1
+    np.testing.assert_array_equal(out["x"], x)
+    padded = np.concatenate([x, np.repeat(x[-1:], 1, axis=0)])
+    loop = np.concatenate([np.asarray(fn(padded[i:i + 4], np.float64(1.7))["y"]) for i in range(0, 24, 4)])[:23]
+    np.testing.assert_array_equal(out["y"], loop)
