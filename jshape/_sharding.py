@@ -38,8 +38,8 @@ def host_threads():
         return max(1, os.cpu_count() or 1)
 
 
-def _run_blocks_threaded(fn, blocks, static):
-    """Outputs (NumPy) of ``fn`` on each block, the blocks run concurrently from a pool of host threads (D73).
+def run_blocks(call, blocks):
+    """``[call(b) for b in blocks]`` as NumPy pytrees, the blocks dispatched from a pool of host threads (D73).
 
     One CPU device runs the programs dispatched from one thread one after another, and a block of small
     arrays keeps a single core busy; dispatched from different threads, the same executions overlap (two
@@ -51,11 +51,10 @@ def _run_blocks_threaded(fn, blocks, static):
     to_host = lambda out: jax.tree.map(np.asarray, out)  # noqa: E731
     workers = min(len(blocks), host_threads())
     if workers <= 1:
-        return [to_host(fn(*b, **static)) for b in blocks]
-    first = fn(*blocks[0], **static)
+        return [to_host(call(b)) for b in blocks]
+    first = call(blocks[0])
     with concurrent.futures.ThreadPoolExecutor(workers, thread_name_prefix="jshape-rows") as pool:
-        futures = [pool.submit(to_host, first)] + [pool.submit(lambda b: to_host(fn(*b, **static)), b)
-                                                   for b in blocks[1:]]
+        futures = [pool.submit(to_host, first)] + [pool.submit(lambda b: to_host(call(b)), b) for b in blocks[1:]]
         return [f.result() for f in futures]
 
 
@@ -77,7 +76,8 @@ def map_rows(fn, n_devices, args, row_mask, *, lanes, **static):
     of devices (XLA's code for a row depends on the batch's shape, and ``jax.shard_map`` of the whole batch
     differs from one device in the last bits, which a long optimisation amplifies: docs/decisions.md D55),
     and one compiled program serves every batch size.  JAX dispatches asynchronously, so the devices run at
-    once.  The first device's blocks are passed uncommitted (JAX's default device), so they reuse the executable
+    once; on one device the blocks are dispatched from a pool of host threads (:func:`run_blocks`), so they run
+    at once on the cores.  The first device's blocks are passed uncommitted (JAX's default device), so they reuse the executable
     of a one-device call, in memory and in the persistent cache, whose key on the CPU includes the device
     assignment: only the other devices compile anew.  Returns the outputs as NumPy arrays [N, ...].
     """
@@ -96,7 +96,7 @@ def map_rows(fn, n_devices, args, row_mask, *, lanes, **static):
     if n_devices == 1:
         blocks = [tuple(jax.tree.map(lambda a: a[i:i + lanes], a) if r else a for a, r in zip(args, row_mask))
                   for i in range(0, m, lanes)]
-        outs = _run_blocks_threaded(fn, blocks, static)
+        outs = run_blocks(lambda b: fn(*b, **static), blocks)
         return jax.tree.map(lambda *a: np.concatenate(a)[:n], *outs)
     devices = jax.devices()[:n_devices]
     outs = []

@@ -97,7 +97,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import validation as _v
-from .._sharding import mesh as _mesh, resolve_devices
+from .._sharding import mesh as _mesh, resolve_devices, run_blocks
 from ..types import Shaper
 from . import constraints as C
 from . import padded as P
@@ -495,7 +495,8 @@ def _run(fam, omega, zeta, vtol, steps, X0, V0, it0, nv0, n_devices=1):
         sharded = _sharded_kernel(n_devices)
         outs = [sharded(spec, *(a[i:i + per] for a in args)) for i in range(0, m, per)]
     else:
-        outs = [_kernel_call("solve_lanes", spec, tuple(a[i:i + _CHUNK] for a in args)) for i in range(0, m, _CHUNK)]
+        outs = run_blocks(lambda b: _kernel_call("solve_lanes", spec, b),  # at once on the cores (D73)
+                          [tuple(a[i:i + _CHUNK] for a in args) for i in range(0, m, _CHUNK)])
     if traced:
         res = outs[0] if len(outs) == 1 else jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *outs)
         res = jax.tree_util.tree_map(lambda a: a[:n], res) if m > n else res
@@ -624,9 +625,10 @@ def _ladder(fam, om, z, v, xa, ita, nva):
     m = -(-n // _CORRECT_CHUNK) * _CORRECT_CHUNK  # fixed-size chunks: one compiled (exported) corrector
     pad = lambda a: np.concatenate([np.asarray(a, np.float64), np.repeat(np.asarray(a, np.float64)[-1:], m - n, axis=0)])  # noqa: E731
     cols = (pad(X0), pad(om), pad(zn), pad(v))
-    parts = [_kernel_call("correct_lanes", spec, tuple(c[i:i + _CORRECT_CHUNK] for c in cols))
-             for i in range(0, m, _CORRECT_CHUNK)]
-    res = jax.tree_util.tree_map(lambda *a: np.concatenate([np.asarray(x) for x in a])[:n], *parts)
+    # the chunks are independent: dispatched from host threads they run at once on the cores (D73)
+    parts = run_blocks(lambda b: _kernel_call("correct_lanes", spec, b),
+                       [tuple(c[i:i + _CORRECT_CHUNK] for c in cols) for i in range(0, m, _CORRECT_CHUNK)])
+    res = jax.tree_util.tree_map(lambda *a: np.concatenate(a)[:n], *parts)
     res = _unpad(fam, res)
     reached = np.stack([np.where(np.asarray(res.converged), zn, np.minimum(zn, zl[K - 1])),
                         np.full(n, vl)], axis=1)
