@@ -10,6 +10,7 @@ from __future__ import annotations
 import concurrent.futures
 import functools
 import os
+import threading
 
 import jax
 import numpy as np
@@ -49,13 +50,29 @@ def run_blocks(call, blocks):
     of the sequential loop, bit for bit (tests/test_sharding.py).
     """
     to_host = lambda out: jax.tree.map(np.asarray, out)  # noqa: E731
-    workers = min(len(blocks), host_threads())
-    if workers <= 1:
+    nested = threading.current_thread().name.startswith(_POOL_PREFIX)  # a block's own call: no waiting on the pool
+    if len(blocks) <= 1 or host_threads() <= 1 or nested:
         return [to_host(call(b)) for b in blocks]
     first = call(blocks[0])
-    with concurrent.futures.ThreadPoolExecutor(workers, thread_name_prefix="jshape-rows") as pool:
-        futures = [pool.submit(to_host, first)] + [pool.submit(lambda b: to_host(call(b)), b) for b in blocks[1:]]
-        return [f.result() for f in futures]
+    pool = _pool()
+    futures = [pool.submit(to_host, first)] + [pool.submit(lambda b: to_host(call(b)), b) for b in blocks[1:]]
+    return [f.result() for f in futures]
+
+
+_POOL_PREFIX = "jshape-rows"
+_POOLS = {}
+_POOL_LOCK = threading.Lock()
+
+
+def _pool():
+    """The process's pool of :func:`host_threads` threads for :func:`run_blocks` (started once: starting threads
+    per call cost ~1-2 ms of a 6 ms table; a forked child, whose copy has no threads, starts its own)."""
+    pid = os.getpid()
+    with _POOL_LOCK:
+        if pid not in _POOLS:
+            _POOLS.clear()
+            _POOLS[pid] = concurrent.futures.ThreadPoolExecutor(host_threads(), thread_name_prefix=_POOL_PREFIX)
+        return _POOLS[pid]
 
 
 @functools.lru_cache(maxsize=None)

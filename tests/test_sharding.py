@@ -131,3 +131,27 @@ def test_map_rows_on_one_device_runs_blocks_from_threads_with_the_sequential_res
     padded = np.concatenate([x, np.repeat(x[-1:], 1, axis=0)])
     loop = np.concatenate([np.asarray(fn(padded[i:i + 4], np.float64(1.7))["y"]) for i in range(0, 24, 4)])[:23]
     np.testing.assert_array_equal(out["y"], loop)
+
+
+def test_run_blocks_called_from_inside_a_block_does_not_wait_on_its_own_pool():
+    """A block whose call runs blocks of its own (nested run_blocks) finishes, with the plain loop's result: the
+    pool's threads run nested blocks themselves instead of queueing them behind their own wait (a deadlock)."""
+    import threading
+
+    from jshape import _sharding
+
+    def inner(b):
+        return np.asarray(b) * 2.0
+
+    def outer(b):
+        return np.concatenate(_sharding.run_blocks(inner, [b, b + 1.0, b + 2.0]))
+
+    blocks = [np.full(3, float(k)) for k in range(5)]
+    result = {}
+    worker = threading.Thread(target=lambda: result.update(out=_sharding.run_blocks(outer, blocks)), daemon=True)
+    worker.start()
+    worker.join(timeout=60)
+    assert not worker.is_alive(), "nested run_blocks deadlocked"
+    expected = [np.concatenate([inner(b), inner(b + 1.0), inner(b + 2.0)]) for b in blocks]
+    for got, want in zip(result["out"], expected):
+        np.testing.assert_array_equal(got, want)

@@ -239,9 +239,15 @@ def main(argv=None):
                 "script; fsolve / SLSQP = SciPy loops (continuation from the same anchor), their success rate (same "
                 "NumPy check) and the ratio SciPy time / jshape steady time.\n",
                 "```", *out, "```", ""]
+        # the dated "## ..." sections below the generated table are the page's history: keep them
+        history = ""
+        if os.path.exists(args.out):
+            old = open(args.out).read()
+            cut = old.find("\n## ")
+            history = old[cut:] if cut >= 0 else ""
         os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
         with open(args.out, "w") as fh:
-            fh.write("\n".join(text))
+            fh.write("\n".join(text).rstrip("\n") + "\n" + history)
         print(f"wrote {args.out}")
 
 
