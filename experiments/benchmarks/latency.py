@@ -214,7 +214,11 @@ def main(argv=None):
                 "JAX's monitoring events inside the child (nested spans merged); `run` is the rest of the work "
                 "(execution, LPs, NumPy, Python); interpreter start-up and exit are in `wall` only.", "", "```",
                 *lines, "```", ""]
-        Path(args.out).write_text("\n".join(text))
+        # the dated "## ..." sections below the generated table are the page's history: keep them
+        out = Path(args.out)
+        old = out.read_text() if out.exists() else ""
+        cut = old.find("\n## ")
+        out.write_text("\n".join(text).rstrip("\n") + "\n" + (old[cut:] if cut >= 0 else ""))
     return 0
 
 
