@@ -35,6 +35,8 @@ import jax.numpy as jnp
 import jshape  # noqa: F401  (float64)
 from jshape.commands import segmented
 
+from _page import write_page  # noqa: E402  (this folder heads sys.path when a script runs)
+
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 OUT = os.path.join(ROOT, "docs", "results", "benchmark_commands.md")
 
@@ -169,15 +171,7 @@ def main(argv=None):
     print(text)
     if not opts.out:
         return
-    # the dated "## ..." sections below the generated table are the page's history: keep them
-    history = ""
-    if os.path.exists(opts.out):
-        old = open(opts.out).read()
-        cut = old.find("\n## ")
-        history = old[cut:] if cut >= 0 else ""
-    os.makedirs(os.path.dirname(opts.out) or ".", exist_ok=True)
-    with open(opts.out, "w") as fh:
-        fh.write(text.rstrip("\n") + "\n" + history)
+    write_page(opts.out, text)  # keeps the page's dated sections
     print(f"wrote {opts.out}")
 
 

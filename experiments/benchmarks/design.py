@@ -43,6 +43,8 @@ import jshape  # noqa: F401  (float64)
 from jshape.design import recipes as R
 from jshape.design import padded as P
 
+from _page import write_page  # noqa: E402  (this folder heads sys.path when a script runs)
+
 NAMES = ["zv", "zvd", "zvdd", "zvddd", "ei", "ei2h", "ei3h", "ps-zv", "um-zv", "ps-zvd", "um-zvd", "ps-ei", "um-ei",
          "ps-ei2h", "um-ei2h", "ps-ei3h", "um-ei3h"]
 QUICK = ["zv", "zvd", "ei", "ei2h", "ps-zv", "um-zvd", "ps-ei", "um-ei2h"]
@@ -239,15 +241,7 @@ def main(argv=None):
                 "script; fsolve / SLSQP = SciPy loops (continuation from the same anchor), their success rate (same "
                 "NumPy check) and the ratio SciPy time / jshape steady time.\n",
                 "```", *out, "```", ""]
-        # the dated "## ..." sections below the generated table are the page's history: keep them
-        history = ""
-        if os.path.exists(args.out):
-            old = open(args.out).read()
-            cut = old.find("\n## ")
-            history = old[cut:] if cut >= 0 else ""
-        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-        with open(args.out, "w") as fh:
-            fh.write("\n".join(text).rstrip("\n") + "\n" + history)
+        write_page(args.out, "\n".join(text))  # keeps the page's dated sections
         print(f"wrote {args.out}")
 
 

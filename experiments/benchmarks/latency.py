@@ -26,6 +26,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _page import write_page  # this folder heads sys.path when a script runs
+
 ROOT = Path(__file__).resolve().parents[2]
 OUT = ROOT / "docs" / "results" / "benchmark_latency.md"
 
@@ -35,6 +37,7 @@ HARNESS = r'''
 import time, json, sys
 _t0 = time.perf_counter()
 import jax
+
 spans = {}
 def _span(event, start, end, **kw):
     spans.setdefault(event, []).append((start, end))
@@ -76,6 +79,7 @@ import time
 _t0 = time.perf_counter()
 import math, numpy as np
 from scipy.optimize import fsolve
+
 _t1 = time.perf_counter()
 V = 0.05
 def res(x, z):
@@ -214,11 +218,7 @@ def main(argv=None):
                 "JAX's monitoring events inside the child (nested spans merged); `run` is the rest of the work "
                 "(execution, LPs, NumPy, Python); interpreter start-up and exit are in `wall` only.", "", "```",
                 *lines, "```", ""]
-        # the dated "## ..." sections below the generated table are the page's history: keep them
-        out = Path(args.out)
-        old = out.read_text() if out.exists() else ""
-        cut = old.find("\n## ")
-        out.write_text("\n".join(text).rstrip("\n") + "\n" + (old[cut:] if cut >= 0 else ""))
+        write_page(args.out, "\n".join(text))  # keeps the page's dated sections
     return 0
 
 
