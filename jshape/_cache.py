@@ -22,11 +22,12 @@ turns on JAX's file lock (``filelock``) around every read and write, which is
 what makes the cache safe with several processes at once (pytest-xdist
 workers, a sweep over many processes): without the lock JAX writes entries in
 place and a concurrent reader can meet a half-written file
-(``docs/decisions.md``, D15).  JAX's bounded cache also scans the whole directory on every write (O(entries),
-0.12 s at 3,900 entries); for jshape's directory the size is kept in a sidecar file under the same lock
-instead, and the full scan with JAX's eviction runs only near the bound (D72).  JAX's cache keys include the JAX, jaxlib and
-XLA versions and the compile options, so entries never go stale across
-upgrades.  A directory that cannot be created or written leaves the cache off
+(``docs/decisions.md``, D15).  JAX's bounded cache also scans the whole
+directory on every write (O(entries), 0.12 s at 3,900 entries); for jshape's
+directory the size is kept in a sidecar file under the same lock instead, and
+the full scan with JAX's eviction runs only near the bound (D72).  JAX's cache
+keys include the JAX, jaxlib and XLA versions and the compile options, so
+entries never go stale across upgrades.  A directory that cannot be created or written leaves the cache off
 (silently: it is an optimisation, never a requirement).
 """
 from __future__ import annotations
@@ -143,11 +144,17 @@ def _tracked_cache_class():
                 self._write_size(known[0] + additional_size, known[1] + 1)
                 return
             super()._evict_if_needed(additional_size=additional_size)
-            size = sum(p.stat().st_size for p in self.path.glob(f"*{suffix}"))
-            self._write_size(size + additional_size, 0)
+            self._write_size(sum(_size_of(p) for p in self.path.glob(f"*{suffix}")) + additional_size, 0)
 
     TrackedLRUCache.__name__ = TrackedLRUCache.__qualname__ = "TrackedLRUCache"
     return TrackedLRUCache
+
+
+def _size_of(path):
+    try:
+        return path.stat().st_size
+    except OSError:  # removed meanwhile (by hand: every writer of the cache holds the lock)
+        return 0
 
 
 def _install_tracked_cache(path: Path) -> bool:

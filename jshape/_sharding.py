@@ -93,10 +93,11 @@ def map_rows(fn, n_devices, args, row_mask, *, lanes, **static):
     of devices (XLA's code for a row depends on the batch's shape, and ``jax.shard_map`` of the whole batch
     differs from one device in the last bits, which a long optimisation amplifies: docs/decisions.md D55),
     and one compiled program serves every batch size.  JAX dispatches asynchronously, so the devices run at
-    once; on one device the blocks are dispatched from a pool of host threads (:func:`run_blocks`), so they run
-    at once on the cores.  The first device's blocks are passed uncommitted (JAX's default device), so they reuse the executable
-    of a one-device call, in memory and in the persistent cache, whose key on the CPU includes the device
-    assignment: only the other devices compile anew.  Returns the outputs as NumPy arrays [N, ...].
+    once; on one device the blocks are dispatched from a pool of host threads (:func:`run_blocks`), so they
+    run at once on the cores.  The first device's blocks are passed uncommitted (JAX's default device), so
+    they reuse the executable of a one-device call, in memory and in the persistent cache, whose key on the
+    CPU includes the device assignment: only the other devices compile anew.  Returns the outputs as NumPy
+    arrays [N, ...].
     """
     row_mask = tuple(bool(r) for r in row_mask)
     leaves = [x for a, r in zip(args, row_mask) if r for x in jax.tree.leaves(a)]
