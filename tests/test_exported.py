@@ -205,3 +205,20 @@ def test_decay_fit_export_runs_for_the_readme_plant_and_equals_the_jitted_fit():
     _, tree, leaves, static = rec[key]
     b = fit.jitted(*jax.tree_util.tree_unflatten(tree, leaves), **static)
     assert np.array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_a_301_zeta_table_goes_through_the_wide_corrector_and_matches_the_closed_form(monkeypatch):
+    """D74: a long batch on a whole ladder is corrected in 160-lane chunks (its own export); the ZV table it gives
+    equals the damped closed form (eq. 2.8: A = [1, K] / (1 + K), K = exp(-zeta pi / sqrt(1 - zeta^2)),
+    t2 = pi / omega_d) to 1e-12."""
+    calls = []
+    real = R._kernel_call
+    monkeypatch.setattr(R, "_kernel_call", lambda name, spec, args: calls.append(name) or real(name, spec, args))
+    z = np.linspace(0.0, 0.3, 301)
+    res = R.solve_batch("zv", 1.0, z, 0.05)
+    assert calls.count("correct_lanes_wide") == 2 and "correct_lanes" not in calls
+    K = np.exp(-z * np.pi / np.sqrt(1.0 - z**2))
+    np.testing.assert_allclose(np.asarray(res.amplitudes), np.stack([1.0 / (1.0 + K), K / (1.0 + K)], 1),
+                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(res.times)[:, 1], np.pi / np.sqrt(1.0 - z**2), rtol=1e-12)
+    assert bool(np.all(np.asarray(res.converged)))

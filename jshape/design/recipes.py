@@ -374,7 +374,7 @@ def _flat(fn):
 #: XLA options).  Single solves compile at backend optimisation level 0 (compile time dominates them); the table
 #: kernels (ladder, corrector) at the default level (their run time dominates a 301-zeta table: 2x faster).
 EXPORTED = {"solve_lanes": ("_solve_lanes", True, FAST_COMPILE), "ladder_lanes": ("_ladder_lanes", True, None),
-            "correct_lanes": ("_correct_lanes", False, None)}
+            "correct_lanes": ("_correct_lanes", False, None), "correct_lanes_wide": ("_correct_lanes", False, None)}
 _JITTED = {}
 
 
@@ -423,9 +423,10 @@ def export_examples():
                  np.full(L, 0.05), np.zeros(L, np.int64), np.ones(L, np.int64)]
         ladder = [np.linspace(0.0, 0.3, _LADDER_NODES), np.float64(0.05), np.zeros(M), np.float64(0.05),
                   np.int64(0)]
-        C_ = _CORRECT_CHUNK
-        correct = [np.zeros((C_, M)), np.ones(C_), np.zeros(C_), np.full(C_, 0.05)]
-        for name, args in (("solve_lanes", solve), ("ladder_lanes", ladder), ("correct_lanes", correct)):
+        correct, wide = ([np.zeros((C_, M)), np.ones(C_), np.zeros(C_), np.full(C_, 0.05)]
+                         for C_ in (_CORRECT_CHUNK, _CORRECT_WIDE))
+        for name, args in (("solve_lanes", solve), ("ladder_lanes", ladder), ("correct_lanes", correct),
+                           ("correct_lanes_wide", wide)):
             out.append((f"{name}_{tier}", _flat(globals()[EXPORTED[name][0]]), [*leaves, *args]))
     return out
 
@@ -528,8 +529,13 @@ def _correct_lanes(spec, X0, omega, zeta, vtol):
     return jax.vmap(one)(X0, omega, zeta, vtol)
 
 
-#: Lanes of the exported corrector: batches are corrected in chunks of this size.
+#: Lanes of the exported corrector: batches are corrected in chunks of this size ...
 _CORRECT_CHUNK = 64
+#: ... or, above 4 chunks' worth, of this one (``correct_lanes_wide``, the same program on more lanes): a chunk's
+#: cost grows slower than its lanes (zv: 0.86 ms for 64, 1.69 ms for 160), so a 301-zeta table's two wide chunks,
+#: one per core (D73), beat five narrow ones in three rounds (zv's table 6.2 -> 5.2 ms); small batches keep the
+#: narrow chunk, which is cheaper alone and pairs up on two cores, and so do tables past a branch end (D74).
+_CORRECT_WIDE = 160
 
 
 def _ladder_lanes(spec, zl, v, xa, va, ita):
@@ -622,12 +628,15 @@ def _ladder(fam, om, z, v, xa, ita, nva):
                 w[:, a] *= (zn - nodes[:, b]) / (nodes[:, a] - nodes[:, b])
     X0 = np.einsum("na,nam->nm", w, Xl[idx])
     n = zn.size
-    m = -(-n // _CORRECT_CHUNK) * _CORRECT_CHUNK  # fixed-size chunks: one compiled (exported) corrector
+    # wide chunks for long batches on a whole ladder; after a branch end (K < L) the lanes beyond it fail and run to
+    # the iteration limit, and a narrow chunk keeps that critical path short (3H-EI: 109 ms narrow, 190 ms wide)
+    wide = n > 4 * _CORRECT_CHUNK and K == L
+    name, C_ = ("correct_lanes_wide", _CORRECT_WIDE) if wide else ("correct_lanes", _CORRECT_CHUNK)
+    m = -(-n // C_) * C_  # fixed-size chunks: one compiled (exported) corrector per chunk size
     pad = lambda a: np.concatenate([np.asarray(a, np.float64), np.repeat(np.asarray(a, np.float64)[-1:], m - n, axis=0)])  # noqa: E731
     cols = (pad(X0), pad(om), pad(zn), pad(v))
     # the chunks are independent: dispatched from host threads they run at once on the cores (D73)
-    parts = run_blocks(lambda b: _kernel_call("correct_lanes", spec, b),
-                       [tuple(c[i:i + _CORRECT_CHUNK] for c in cols) for i in range(0, m, _CORRECT_CHUNK)])
+    parts = run_blocks(lambda b: _kernel_call(name, spec, b), [tuple(c[i:i + C_] for c in cols) for i in range(0, m, C_)])
     res = jax.tree_util.tree_map(lambda *a: np.concatenate(a)[:n], *parts)
     res = _unpad(fam, res)
     reached = np.stack([np.where(np.asarray(res.converged), zn, np.minimum(zn, zl[K - 1])),
