@@ -311,3 +311,16 @@ def test_front_value_is_differentiable_under_jit_and_grad():
     fd = (float(value(0.05 + h * d[0], 0.05 + h * d[1])) - float(value(0.05 - h * d[0], 0.05 - h * d[1]))) / (2 * h)
     np.testing.assert_allclose(float(gv) * d[0] + float(gz) * d[1], fd, rtol=1e-5)
     assert abs(float(gv)) > 1.0 and abs(float(gz)) > 0.1 and abs(fd) > 0.1
+
+
+def test_a_front_point_without_a_gradient_search_never_imports_optax():
+    """D75: optax (0.1 s of import) is loaded by the gradient search only; a one-point positive front, which its
+    LP/KKT point settles, leaves it unimported (fresh process)."""
+    import subprocess
+
+    code = ("import sys; from jshape import design; f = design.pareto_front('positive', [1.0], vtol=0.05); "
+            "print('OPTAX', 'optax' in sys.modules, float(f.insensitivity[0]))")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    line = next(s for s in p.stdout.splitlines() if s.startswith("OPTAX"))
+    assert line.split()[1] == "False", line

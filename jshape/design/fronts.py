@@ -52,7 +52,6 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from ..types import Shaper, pytree_dataclass
 from ..vibration import pole
@@ -175,6 +174,8 @@ def _optimise(theta0, n_act, h0, mu0, mu1, D, zeta, vtol, family, kind, n_out, n
     points, and the largest feasible h is returned with its parameters (the
     exact check with jshape.insensitivity follows outside).
     """
+    import optax  # here, not at the top: a front point without a gradient search never loads it (0.1 s, D75)
+
     opt = optax.scale_by_lbfgs(memory_size=8)
     steps = jnp.asarray(_STEPS)
 
