@@ -36,7 +36,6 @@ def device_arrays(*values, dtype=None):
     ``jnp.asarray`` of a host value compiles a small conversion program per shape and dtype (D57, D68) -- traced
     ones through ``jnp.asarray``.  ``dtype`` (optional) converts first, on the host."""
     import jax.numpy as jnp
-    import numpy as np
 
     if is_traced(values):
         return tuple(jnp.asarray(v, dtype=dtype) for v in values)

@@ -209,7 +209,7 @@ def test_decay_fit_export_runs_for_the_readme_plant_and_equals_the_jitted_fit():
 
 def test_a_301_zeta_table_goes_through_the_wide_corrector_and_matches_the_closed_form(monkeypatch):
     """D74: a long batch on a whole ladder is corrected in 160-lane chunks (its own export); the ZV table it gives
-    equals the damped closed form (eq. 2.8: A = [1, K] / (1 + K), K = exp(-zeta pi / sqrt(1 - zeta^2)),
+    equals the damped closed form (eq. 2.11: A = [1, K] / (1 + K), K = exp(-zeta pi / sqrt(1 - zeta^2)),
     t2 = pi / omega_d) to 1e-12."""
     calls = []
     real = R._kernel_call
