@@ -28,6 +28,7 @@ from pathlib import Path
 
 import jax
 import numpy as np
+from . import _xla
 
 _DIR = Path(__file__).with_name("kernels")
 _MANIFEST = _DIR / "manifest.json"
@@ -143,7 +144,10 @@ def custom_call_targets(exported):
 
 
 def load(name, sources, compiler_options=None):
-    """The exported kernel ``name`` as a jitted callable on flat arrays, or None (stale, missing, not CPU, off)."""
+    """The exported kernel ``name`` as a jitted callable on flat arrays, or None (stale, missing, not CPU, off).
+
+    Compiled with :data:`jshape._xla.DEFAULT` updated by ``compiler_options``: call it at top level only (no
+    active trace), as :class:`ShapeKeyed` and the family kernels do."""
     if name in _LOADED:
         return _LOADED[name]
     if not manifest().get(name):
@@ -156,7 +160,7 @@ def load(name, sources, compiler_options=None):
                 and jax.default_backend() == "cpu" and jax.config.jax_enable_x64
                 and entry.get("sources") == source_hash(sources)):
             exp = jax.export.deserialize(bytearray((_DIR / entry["file"]).read_bytes()))
-            fn = jax.jit(exp.call, compiler_options=compiler_options) if compiler_options else jax.jit(exp.call)
+            fn = _xla.jit(exp.call, {**_xla.DEFAULT, **(compiler_options or {})})
             # recorded by the build script from the program's text, re-checked on its bytes
             if entry.get("custom_calls") == [] and b"lapack" not in exp.mlir_module_serialized:
                 fn = _lapack_free(fn)
@@ -228,7 +232,8 @@ class ShapeKeyed:
     def __init__(self, name, fn, sources, static_argnames=()):
         self.name, self.fn, self.sources_fn = name, fn, sources
         self.static_argnames = tuple(static_argnames)
-        self.jitted = jax.jit(fn, static_argnames=static_argnames)
+        self.jitted = jax.jit(fn, static_argnames=static_argnames)  # under an outer trace
+        self.top = _xla.jit(fn, static_argnames=static_argnames)  # concrete calls without an export (D76)
         self._exports = {}  # key -> (exported callable, rebuild of its flat outputs), or None
         self._keys = {}  # (treedef, shapes and dtypes, static) -> key: the signature hashed once per structure
         KERNELS[name] = self
@@ -273,8 +278,8 @@ class ShapeKeyed:
 
     def __call__(self, *args, **static):
         leaves, tree = jax.tree_util.tree_flatten(args)
-        if any(isinstance(x, jax.core.Tracer) for x in leaves):
-            return self.jitted(*args, **static)
+        if any(isinstance(x, jax.core.Tracer) for x in leaves) or not _xla.trace_state_clean():
+            return self.jitted(*args, **static)  # tracers, or constants inside an outer trace: plain, nestable
         key = self._key(leaves, tree, static)
         if RECORDING is not None:
             RECORDING.setdefault(key, (self, tree, [np.asarray(x) for x in leaves], static))
@@ -282,7 +287,7 @@ class ShapeKeyed:
         if found is _MISSING:
             found = self._exports[key] = self._load(key)
         if found is None:
-            return self.jitted(*args, **static)
+            return self.top(*args, **static)
         fn, rebuild = found
         return rebuild(fn(*[x if isinstance(x, jax.Array) else np.asarray(x) for x in leaves]))
 

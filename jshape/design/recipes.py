@@ -96,7 +96,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import validation as _v
+from .. import _xla, validation as _v
 from .._sharding import mesh as _mesh, resolve_devices, run_blocks
 from ..types import Shaper
 from . import constraints as C
@@ -372,9 +372,11 @@ def _flat(fn):
 
 #: The family kernels shipped pre-exported: name -> (lanes function, whether the output carries ``reached``,
 #: XLA options).  Single solves compile at backend optimisation level 0 (compile time dominates them); the table
-#: kernels (ladder, corrector) at the default level (their run time dominates a 301-zeta table: 2x faster).
-EXPORTED = {"solve_lanes": ("_solve_lanes", True, FAST_COMPILE), "ladder_lanes": ("_ladder_lanes", True, None),
-            "correct_lanes": ("_correct_lanes", False, None), "correct_lanes_wide": ("_correct_lanes", False, None)}
+#: kernels (ladder, corrector) at the default level (their run time dominates a 301-zeta table: 2x faster); all
+#: with the legacy fusion emitters where measured (jshape._xla, D76).
+EXPORTED = {"solve_lanes": ("_solve_lanes", True, FAST_COMPILE), "ladder_lanes": ("_ladder_lanes", True, _xla.DEFAULT),
+            "correct_lanes": ("_correct_lanes", False, _xla.DEFAULT),
+            "correct_lanes_wide": ("_correct_lanes", False, _xla.DEFAULT)}
 _JITTED = {}
 
 
@@ -388,13 +390,13 @@ def _kernel_call(name, spec, args):
     from .. import _exported
 
     lanes, reached, options = EXPORTED[name]
+    top = _xla.trace_state_clean()  # compiler options only on a top-level jit (D76)
     key = f"{name}_{_tier(spec)}"
-    fn = _exported.load(key, _kernel_sources(), options)
+    fn = _exported.load(key, _kernel_sources(), options) if top else None
     if fn is None:
-        if name not in _JITTED:
-            _JITTED[name] = jax.jit(globals()[lanes], compiler_options=options) if options else \
-                jax.jit(globals()[lanes])
-        return _JITTED[name](spec, *args)
+        if (name, top) not in _JITTED:
+            _JITTED[name, top] = _xla.jit(globals()[lanes], options if top else {})
+        return _JITTED[name, top](spec, *args)
     leaves = fn(*_device_leaves(spec), *args)
     return jax.tree_util.tree_unflatten(_result_tree(reached), leaves)
 
@@ -475,7 +477,7 @@ def _run(fam, omega, zeta, vtol, steps, X0, V0, it0, nv0, n_devices=1):
     traced inputs (``jax.jit``, ``jax.grad``, ``jax.jacfwd`` through :func:`solve`) go
     through jax.numpy and the plainly compiled kernel.  Returns (result, reached).
     """
-    traced = any(_v.is_traced(a) for a in (omega, zeta, vtol, X0, V0))
+    traced = not _xla.trace_state_clean() or any(_v.is_traced(a) for a in (omega, zeta, vtol, X0, V0))
     xp = jnp if traced else np
     kernel = _solve_kernel_traced
     n = int(np.shape(omega)[0])

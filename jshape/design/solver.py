@@ -46,7 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..types import Shaper, pytree_dataclass
-from .. import _exported
+from .. import _exported, _xla
 from .. import validation as _v
 from . import constraints as C
 
@@ -468,8 +468,9 @@ def _select(problem, X, ctx, iters):
 
 
 #: Backend optimisation level 0 for the Newton/LM kernels: ~30-40 % faster compilation at the same run time
-#: (their cost is the while loops, not the arithmetic; measured on the EI kernel, see jshape.design.recipes).
-FAST_COMPILE = {"xla_backend_optimization_level": 0}
+#: (their cost is the while loops, not the arithmetic; measured on the EI kernel, see jshape.design.recipes),
+#: with the legacy fusion emitters where measured (jshape._xla, D76).
+FAST_COMPILE = _xla.FAST_COMPILE
 
 
 @functools.partial(jax.jit, static_argnames=("problem", "max_iter"), compiler_options=FAST_COMPILE)

@@ -1,0 +1,62 @@
+"""XLA compiler options for jshape's own top-level programs (docs/decisions.md D76).
+
+Measured on this project's 2-core CPU machine (jaxlib 0.10.2; fresh processes, each with an empty compilation
+cache, the old and the new code alternately): XLA:CPU's *legacy* elemental fusion emitters
+(``xla_cpu_use_fusion_emitters=False``) compile jshape's kernels faster than its default MLIR fusion emitters and
+run them as fast or faster -- ``optimize_command`` first call 13.8 -> 10.7 s (steady 1.59 -> 1.20 s), a 301-zeta
+UM-ZVD table 13.3 -> 8.3 s (steady 19.0 -> 15.5 ms), a 301-zeta 2-hump EI table 12.7 -> 8.6 s, a flexible-link
+simulation 2.6 -> 1.9 s (steady 224 -> 205 ms).  Not applied where it measured no better: the front's gradient
+search (steady 175-244 -> 224-246 ms) and the sensitivity-surface blocks (within noise).
+
+The options go only where they are allowed and measured:
+
+* JAX accepts ``compiler_options`` on a top-level ``jax.jit`` only (a nested one raises), so the kernels that
+  carry them (the shipped exports, :class:`jshape._exported.ShapeKeyed`, the family kernels) also have a plain
+  jit and use it whenever :func:`trace_state_clean` is False -- under a user's ``jit`` / ``grad`` / ``vmap`` the
+  same function is inlined into the caller's program, which the caller compiles with its own options.
+* Only for the jaxlib versions it was measured on (:data:`MEASURED_JAXLIB`): upstream XLA is retiring the legacy
+  emitters (openxla/xla#48001), and an unknown option is an error at compile time, so any other version compiles
+  with XLA's defaults -- slower to compile, never broken.
+"""
+from __future__ import annotations
+
+import jax
+
+#: jaxlib (major, minor) versions on which the legacy emitters were measured faster (D76).
+MEASURED_JAXLIB = ((0, 10),)
+
+
+def _jaxlib_version():
+    try:
+        import jaxlib
+
+        return tuple(int(p) for p in jaxlib.__version__.split(".")[:2])
+    except (ImportError, AttributeError, ValueError):
+        return None
+
+
+try:  # JAX's own test for "no trace is active" (private; without it the options are not used at all)
+    from jax._src.core import trace_state_clean as _clean
+except ImportError:  # pragma: no cover
+    _clean = None
+
+#: XLA:CPU's legacy elemental fusion emitters, where measured faster ({} on other jaxlib versions).
+LEGACY_EMITTERS = ({"xla_cpu_use_fusion_emitters": False}
+                   if _jaxlib_version() in MEASURED_JAXLIB and _clean is not None else {})
+#: The options of jshape's top-level kernels.
+DEFAULT = dict(LEGACY_EMITTERS)
+#: Backend optimisation level 0 as well, for the Newton/LM kernels whose cost is their while loops rather than
+#: their arithmetic (~30-40 % faster compilation at the same run time; D11).
+FAST_COMPILE = {"xla_backend_optimization_level": 0, **LEGACY_EMITTERS}
+
+
+def trace_state_clean():
+    """True when no JAX trace (jit, grad, vmap, ...) is active, i.e. a ``jax.jit`` called now is top level."""
+    return True if _clean is None else _clean()
+
+
+def jit(fun, options=None, **jit_kwargs):
+    """``jax.jit(fun, **jit_kwargs)`` with ``options`` (default :data:`DEFAULT`) as its compiler options, for a
+    function called at top level only (:func:`trace_state_clean`)."""
+    options = DEFAULT if options is None else options
+    return jax.jit(fun, compiler_options=options, **jit_kwargs) if options else jax.jit(fun, **jit_kwargs)
