@@ -4,8 +4,8 @@ Measured on this project's 2-core CPU machine (jaxlib 0.10.2; fresh processes, e
 cache, the old and the new code alternately): XLA:CPU's *legacy* elemental fusion emitters
 (``xla_cpu_use_fusion_emitters=False``) compile jshape's kernels faster than its default MLIR fusion emitters and
 run them as fast or faster -- ``optimize_command`` first call 13.8 -> 10.7 s (steady 1.59 -> 1.20 s), a 301-zeta
-UM-ZVD table 13.3 -> 8.3 s (steady 19.0 -> 15.5 ms), a 301-zeta 2-hump EI table 12.7 -> 8.6 s, a flexible-link
-simulation 2.6 -> 1.9 s (steady 224 -> 205 ms).  Not applied where it measured no better: the front's gradient
+UM-ZVD table 13.3 -> 8.3 s and a 2-hump EI one 12.7 -> 8.6 s (steady tables unchanged within noise), a
+flexible-link simulation 2.6 -> 1.9 s (steady 224 -> 205 ms).  Not applied where it measured no better: the front's gradient
 search (steady 175-244 -> 224-246 ms) and the sensitivity-surface blocks (within noise).
 
 The options go only where they are allowed and measured:
