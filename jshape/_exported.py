@@ -226,14 +226,17 @@ class ShapeKeyed:
     anything else -- a new structure, tracers, a stale export -- runs the jitted
     function, with the same results (tests/test_exported.py checks both).
     ``sources`` is a zero-argument function returning what the program is built
-    from (see :func:`source_hash`).
+    from (see :func:`source_hash`).  ``compiler_options`` (default
+    :data:`jshape._xla.DEFAULT`) compile its top-level programs, the export's and
+    the concrete fallback's; calls under an outer trace get the plain jit (D76).
     """
 
-    def __init__(self, name, fn, sources, static_argnames=()):
+    def __init__(self, name, fn, sources, static_argnames=(), compiler_options=None):
         self.name, self.fn, self.sources_fn = name, fn, sources
         self.static_argnames = tuple(static_argnames)
+        self.options = _xla.DEFAULT if compiler_options is None else compiler_options  # top-level programs (D76)
         self.jitted = jax.jit(fn, static_argnames=static_argnames)  # under an outer trace
-        self.top = _xla.jit(fn, static_argnames=static_argnames)  # concrete calls without an export (D76)
+        self.top = _xla.jit(fn, self.options, static_argnames=static_argnames)  # concrete calls without an export
         self._exports = {}  # key -> (exported callable, rebuild of its flat outputs), or None
         self._keys = {}  # (treedef, shapes and dtypes, static) -> key: the signature hashed once per structure
         KERNELS[name] = self
@@ -268,7 +271,7 @@ class ShapeKeyed:
     def _load(self, key):
         """(exported callable, rebuild of its flat outputs) for ``key``, or None (no current export)."""
         entry = manifest().get(key)
-        fn = load(key, self.sources()) if entry else None
+        fn = load(key, self.sources(), self.options) if entry else None
         if fn is None:
             return None
         if "out_tree" in entry:  # a dict (possibly nested) of arrays: rebuilt from its recorded skeleton
