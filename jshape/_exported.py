@@ -146,8 +146,8 @@ def custom_call_targets(exported):
 def load(name, sources, compiler_options=None):
     """The exported kernel ``name`` as a jitted callable on flat arrays, or None (stale, missing, not CPU, off).
 
-    Compiled with :data:`jshape._xla.DEFAULT` updated by ``compiler_options``: call it at top level only (no
-    active trace), as :class:`ShapeKeyed` and the family kernels do."""
+    Compiled with ``compiler_options`` (None: :data:`jshape._xla.DEFAULT`): call it at top level only (no active
+    trace), as :class:`ShapeKeyed` and the family kernels do."""
     if name in _LOADED:
         return _LOADED[name]
     if not manifest().get(name):
@@ -160,7 +160,7 @@ def load(name, sources, compiler_options=None):
                 and jax.default_backend() == "cpu" and jax.config.jax_enable_x64
                 and entry.get("sources") == source_hash(sources)):
             exp = jax.export.deserialize(bytearray((_DIR / entry["file"]).read_bytes()))
-            fn = _xla.jit(exp.call, {**_xla.DEFAULT, **(compiler_options or {})})
+            fn = _xla.jit(exp.call, compiler_options)
             # recorded by the build script from the program's text, re-checked on its bytes
             if entry.get("custom_calls") == [] and b"lapack" not in exp.mlir_module_serialized:
                 fn = _lapack_free(fn)
