@@ -45,6 +45,11 @@ MAX_SIZE_BYTES = 2 * 1024**3
 
 _TRUE = ("1", "true", "True", "yes")
 
+#: The directory jshape configured for JAX's cache (None: the user's own choice, switched off, or not writable).
+#: jshape keeps its shipped kernels' executables beside JAX's entries only in a directory it configured itself
+#: (:mod:`jshape._executables`).
+OWN_DIR = None
+
 
 def default_directory() -> Path:
     """The platform's user cache directory for jshape's compiled kernels."""
@@ -87,7 +92,9 @@ def configure():
         bounded = True
     except ImportError:  # pragma: no cover - filelock is a dependency
         bounded = False
+    global OWN_DIR
     jax.config.update("jax_compilation_cache_dir", str(path))
+    OWN_DIR = path
     jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_TIME_S)
     if bounded:
         jax.config.update("jax_compilation_cache_max_size", MAX_SIZE_BYTES)

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import jax
 import numpy as np
-from . import _xla
+from . import _executables, _xla
 
 _DIR = Path(__file__).with_name("kernels")
 _MANIFEST = _DIR / "manifest.json"
@@ -159,11 +159,17 @@ def load(name, sources, compiler_options=None):
         if (entry and os.environ.get("JSHAPE_NO_EXPORT", "") not in ("1", "true", "True")
                 and jax.default_backend() == "cpu" and jax.config.jax_enable_x64
                 and entry.get("sources") == source_hash(sources)):
-            exp = jax.export.deserialize(bytearray((_DIR / entry["file"]).read_bytes()))
-            fn = _xla.jit(exp.call, compiler_options)
+            blob = (_DIR / entry["file"]).read_bytes()
+            exp = jax.export.deserialize(bytearray(blob))
+            jitted = fn = _xla.jit(exp.call, compiler_options)
             # recorded by the build script from the program's text, re-checked on its bytes
             if entry.get("custom_calls") == [] and b"lapack" not in exp.mlir_module_serialized:
-                fn = _lapack_free(fn)
+                fn = _lapack_free(jitted)
+                folder = _executables.directory()
+                if folder is not None:  # its executable stored by jshape: no lowering when warm (D78)
+                    fn = _executables.StoredExecutable(
+                        name, blob, exp, _xla.DEFAULT if compiler_options is None else compiler_options,
+                        _lapack_free(lambda *args: jitted.lower(*args).compile()), fn, folder)
     except Exception:  # noqa: BLE001 - an export that cannot be used is only a missed speed-up
         fn = None
     _LOADED[name] = fn

@@ -1,7 +1,8 @@
 """JAX's persistent compilation cache as jshape configures it (jshape/_cache.py, docs/conventions.md, D15, D64).
 
 Fresh processes (the cache is configured at ``import jshape``): ``JSHAPE_CACHE_DIR`` is used, with jshape's
-threshold, and a second process loads the band scan the first compiled; ``JSHAPE_NO_CACHE=1`` leaves it off; a
+threshold, and a second process loads the band scan the first compiled (traced: a shipped export's executable is
+kept in jshape's own store, tests/test_executables.py); ``JSHAPE_NO_CACHE=1`` leaves it off; a
 directory the user gave JAX is kept with JAX's own thresholds; two processes may share a directory at once.
 """
 import json
@@ -22,9 +23,12 @@ from jshape import shapers
 value = float(jshape.insensitivity(shapers.zv(1.0, 0.0), 1.0, 0.0, vtol=0.05))
 assert abs(value - 4 / math.pi * math.asin(0.05)) < 1e-9  # undamped ZV: closed form
 from jax._src import compilation_cache
+from jshape import _exported
+stored = sorted(getattr(fn, "source", "jit") for k, fn in _exported._LOADED.items() if k != "__manifest__" and fn)
 print("CHILD " + json.dumps({"jshape": jshape.cache_dir, "jax": jax.config.jax_compilation_cache_dir,
                               "min_time": jax.config.jax_persistent_cache_min_compile_time_secs, "hits": len(hits),
-                              "cache_class": type(compilation_cache._cache).__name__}))
+                              "cache_class": type(compilation_cache._cache).__name__, "exports": stored,
+                              "value": value.hex()}))
 """
 
 
@@ -120,14 +124,17 @@ def test_jshape_cache_dir_is_used_and_a_second_process_loads_what_the_first_comp
     from jshape import _cache
 
     d = str(tmp_path / "cache")
-    first = _child(JSHAPE_CACHE_DIR=d)
+    # the band scan traced and compiled, not run from its shipped export: an export's executable is kept in
+    # jshape's own store instead of JAX's cache (tests/test_executables.py, D78)
+    first = _child(JSHAPE_CACHE_DIR=d, JSHAPE_NO_EXPORT="1")
     assert first["jshape"] == d and first["jax"] == d and first["min_time"] == _cache.MIN_COMPILE_TIME_S < 1.0
     assert _entries(d), "nothing was written to the cache"
     # jshape's directory is kept by the size-tracking subclass (D72), whose sidecar holds the entries' total size
     assert first["cache_class"] == "TrackedLRUCache"
     assert _sidecar(d)[0] == _entry_bytes(d)
-    second = _child(JSHAPE_CACHE_DIR=d)
+    second = _child(JSHAPE_CACHE_DIR=d, JSHAPE_NO_EXPORT="1")
     assert second["hits"] >= 1 and second["hits"] > first["hits"]
+    assert first["exports"] == second["exports"] == [] and first["value"] == second["value"]
 
 
 def test_no_cache_and_a_users_own_jax_cache_are_respected(tmp_path):
@@ -146,8 +153,17 @@ def test_two_processes_share_one_directory_at_once(tmp_path):
     d = str(tmp_path / "shared")
     procs = [subprocess.Popen([sys.executable, "-c", CHILD], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True, env=_env(JSHAPE_CACHE_DIR=d)) for _ in range(2)]
+    seen = []
     for p in procs:
         out, err = p.communicate(timeout=300)
         assert p.returncode == 0, err[-3000:]
-        assert _parse(out)["jshape"] == d
+        seen.append(_parse(out))
+        assert seen[-1]["jshape"] == d
     assert _entries(d)
+    # both may compile the band scan's export and write its stored executable (renamed into place): one entry,
+    # whole -- a third process runs it, with the same bits
+    from jshape import _executables
+
+    assert len(os.listdir(os.path.join(d, _executables.SUBDIR))) == 1
+    third = _child(JSHAPE_CACHE_DIR=d)
+    assert third["exports"] == ["store"] and third["value"] == seen[0]["value"] == seen[1]["value"]

@@ -1,0 +1,219 @@
+"""The shipped exports' compiled executables, kept on disk by jshape and loaded without lowering (layer 1, internal;
+docs/decisions.md D78).
+
+With JAX's persistent cache warm, the first call of a shipped export (:mod:`jshape._exported`) in a fresh process
+still *lowers* it before JAX can look up its executable: the export's portable StableHLO is deserialized and
+legalized, inlined into a jit, lowered and hashed for the cache key -- 0.25-0.30 s for the command search's or the
+KKT Newton's program, on top of loading the executable (0.2-0.4 s). Everything an export's executable depends on
+is fixed without lowering: the export's bytes, the compiler options and the machine (JAX and jaxlib versions,
+the backend and its devices, ``XLA_FLAGS``, the CPU's feature flags). :class:`StoredExecutable` keys the
+executable on exactly that, keeps it in ``jshape-executables/`` inside the cache directory jshape configured
+(:data:`jshape._cache.OWN_DIR`; none when the user chose JAX's cache directory or ``JSHAPE_NO_CACHE=1``) and
+loads it with ``jax.experimental.serialize_executable`` -- no lowering, no cache-key hashing.
+
+* **Fresh compiles only.** An executable that XLA:CPU *deserialized* does not serialize again completely (its
+  reload fails: "Function ... not found", measured on jaxlib 0.10.2), so the store is filled from a compile that
+  bypasses JAX's cache: JAX's key is taken with metadata (so its lookup misses) and its write is suppressed (an
+  entry-size floor), both thread-local settings; a JAX cache hit that happens anyway (``jax.monitoring``) is
+  used but not stored.
+* **Safe with several processes.** Entries are written to a temporary file and renamed (a reader sees all or
+  nothing); an entry that does not load is removed and compiled again; the folder is bounded
+  (:data:`MAX_BYTES`, oldest entries removed first). The files are pickles of native code, trusted exactly as
+  JAX's own cache directory is.
+* **One device.** The executable runs on the device it was compiled for (the default one); a call whose arrays
+  are committed to another device (the sharded row blocks) goes to the export's jit, as before.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+import threading
+from pathlib import Path
+
+import jax
+
+#: Folder, inside jshape's cache directory, of the stored executables.
+SUBDIR = "jshape-executables"
+#: Size bound of that folder (bytes): the ~40 shipped exports take ~60 MB per jax version.
+MAX_BYTES = 1 << 30
+#: Bumped when the stored format changes.
+FORMAT = 1
+
+_ENVIRONMENT = []
+_HITS = threading.local()
+
+
+def directory():
+    """The store's folder, or None (jshape did not configure the cache directory: no store)."""
+    from . import _cache
+
+    return None if _cache.OWN_DIR is None else Path(_cache.OWN_DIR) / SUBDIR
+
+
+def _cpu_flags():
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith(("flags", "Features")):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    import platform
+
+    return f"{platform.machine()} {platform.processor()}"
+
+
+def environment():
+    """Everything besides an export's bytes and options that its executable depends on (hashed into keys)."""
+    if not _ENVIRONMENT:
+        import jaxlib
+
+        client = jax.devices()[0].client
+        _ENVIRONMENT.append(repr((FORMAT, jax.__version__, jaxlib.__version__, client.platform,
+                                  client.platform_version, jax.process_count(),
+                                  [(d.id, d.device_kind) for d in jax.devices()], os.environ.get("XLA_FLAGS", ""),
+                                  _cpu_flags())))
+    return _ENVIRONMENT[0]
+
+
+def _count_hit(event, **_):
+    if event == "/jax/compilation_cache/cache_hits" and getattr(_HITS, "active", False):
+        _HITS.hit = True
+
+
+jax.monitoring.register_event_listener(_count_hit)
+
+
+def _compile_fresh(compile_fn, args):
+    """``compile_fn(*args)`` (a ``jax.stages.Compiled``) compiled outside JAX's persistent cache where JAX allows
+    it; returns (compiled, whether it is a fresh compile, i.e. serializable)."""
+    from jax._src import config as jcfg
+
+    _HITS.active, _HITS.hit = True, False
+    try:
+        with jcfg.compilation_cache_include_metadata_in_key(True), \
+                jcfg.persistent_cache_min_entry_size_bytes(1 << 62):
+            compiled = compile_fn(*args)
+    finally:
+        _HITS.active = False
+    return compiled, not _HITS.hit
+
+
+def _write(path, payload):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(payload)
+        os.replace(tmp, path)
+    except OSError:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    _bound(path.parent, keep=path)
+
+
+def _bound(folder, keep):
+    """Remove the oldest entries (by modification time, refreshed on every load) beyond :data:`MAX_BYTES`."""
+    entries = []
+    for e in os.scandir(folder):
+        try:
+            if e.name.endswith(".bin"):
+                st = e.stat()
+                entries.append((st.st_mtime, st.st_size, Path(e.path)))
+        except OSError:
+            pass
+    total = sum(s for _, s, _ in entries)
+    for _, size, p in sorted(entries):
+        if total <= MAX_BYTES:
+            break
+        if p != keep:
+            _remove(p)
+            total -= size
+
+
+def _remove(path):
+    try:
+        path.unlink()
+    except OSError:
+        pass
+
+
+def _devices_of(compiled):
+    return {d for s in jax.tree_util.tree_leaves(compiled.input_shardings) for d in s.device_set}
+
+
+def _placed_on(args, devices):
+    """No argument is committed to a device outside ``devices``."""
+    return all(not (isinstance(x, jax.Array) and x.committed and not x.sharding.device_set <= devices)
+               for x in args)
+
+
+class StoredExecutable:
+    """An export as a callable on its flat arrays, run by its stored executable (see the module doc).
+
+    ``compile_fn(*args)`` compiles the export (a ``jax.stages.Compiled``); ``fallback(*args)`` is its jit, for
+    calls placed on another device and wherever the store cannot be used.  ``source`` says what the first call
+    did: ``"store"`` (loaded without lowering), ``"compiled"`` (compiled; stored when fresh), ``"fallback"``.
+    """
+
+    def __init__(self, name, blob, exported, options, compile_fn, fallback, folder):
+        key = hashlib.sha256(repr((hashlib.sha256(blob).hexdigest(), sorted(options.items()),
+                                   environment())).encode()).hexdigest()[:32]
+        self.path = Path(folder) / f"{name}-{key}.bin"
+        self.exported, self.compile_fn, self.fallback = exported, compile_fn, fallback
+        self.source = None
+        self._compiled = None
+        self._devices = None
+        self._lock = threading.Lock()
+
+    def __call__(self, *args):
+        if self._compiled is None:
+            if not _placed_on(args, {jax.devices()[0]}):
+                return self.fallback(*args)
+            with self._lock:
+                if self._compiled is None:
+                    self._compiled = self._obtain(args)
+        compiled = self._compiled
+        if compiled is False or not _placed_on(args, self._devices):
+            return self.fallback(*args)
+        return compiled(*args)
+
+    def _trees(self, n):
+        return jax.tree_util.tree_structure((tuple(range(n)), {})), self.exported.out_tree
+
+    def _obtain(self, args):
+        from jax.experimental import serialize_executable as se
+
+        in_tree, out_tree = self._trees(len(args))
+        try:
+            payload = self.path.read_bytes()
+        except OSError:
+            payload = None
+        if payload is not None:
+            try:
+                compiled = se.deserialize_and_load(payload, in_tree, out_tree)
+                self._devices = _devices_of(compiled)
+                os.utime(self.path)  # recently used: the size bound removes the oldest first
+                self.source = "store"
+                return compiled
+            except Exception:  # noqa: BLE001 - a damaged or foreign entry: compile again
+                _remove(self.path)
+        try:
+            compiled, fresh = _compile_fresh(self.compile_fn, args)
+        except Exception:  # noqa: BLE001 - the export's own jit decides (and raises what it raises)
+            self.source = "fallback"
+            return False
+        self._devices = _devices_of(compiled)
+        self.source = "compiled"
+        if fresh:
+            try:
+                payload, t_in, t_out = se.serialize(compiled)
+                if (t_in, t_out) == (in_tree, out_tree):
+                    _write(self.path, payload)
+            except Exception:  # noqa: BLE001 - not storing is only a missed speed-up
+                pass
+        return compiled

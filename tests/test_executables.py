@@ -1,0 +1,105 @@
+"""jshape's store of the shipped exports' executables (jshape/_executables.py, docs/decisions.md D78).
+
+Fresh processes share one cache directory: the first compiles the ZV family kernel's export and stores its
+executable, the second runs the stored one (no lowering), a damaged entry is compiled again, and every path --
+with the store off too -- gives the same bits, which are the closed-form ZV shaper's (eq. 2.8-2.9)."""
+import json
+import math
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jshape import _executables
+
+CHILD = r"""
+import json, math
+import jshape
+from jshape import design, _exported
+omega, zeta = 4.789, 0.1
+r = design.solve("zv", omega, zeta)
+wd, K = omega * math.sqrt(1 - zeta**2), math.exp(-zeta * math.pi / math.sqrt(1 - zeta**2))
+t, a = [float(x) for x in r.shaper.times], [float(x) for x in r.shaper.amplitudes]
+assert abs(t[1] - t[0] - math.pi / wd) < 1e-12 and abs(a[0] - 1 / (1 + K)) < 1e-12, (t, a)
+fn = _exported._LOADED.get("solve_lanes_small")
+print("CHILD " + json.dumps({"source": getattr(fn, "source", "jit"), "bits": [x.hex() for x in t + a]}))
+"""
+
+
+def _child(**env):
+    full = {k: v for k, v in os.environ.items() if k not in ("JSHAPE_CACHE_DIR", "JSHAPE_NO_CACHE", "JSHAPE_NO_EXPORT")}
+    full.update(env)
+    p = subprocess.run([sys.executable, "-c", CHILD], capture_output=True, text=True, timeout=300, env=full)
+    assert p.returncode == 0, p.stderr[-3000:]
+    line = next(s for s in p.stdout.splitlines() if s.startswith("CHILD "))
+    return json.loads(line[len("CHILD "):])
+
+
+def test_a_second_process_runs_the_stored_executable_with_the_same_bits(tmp_path):
+    d = tmp_path / "cache"
+    first = _child(JSHAPE_CACHE_DIR=str(d))
+    assert first["source"] == "compiled"
+    (entry,) = (d / _executables.SUBDIR).glob("solve_lanes_small-*.bin")
+    size = entry.stat().st_size
+    second = _child(JSHAPE_CACHE_DIR=str(d))
+    assert second == {"source": "store", "bits": first["bits"]}
+    entry.write_bytes(entry.read_bytes()[: size // 2])  # a damaged entry: removed, compiled again, stored whole
+    third = _child(JSHAPE_CACHE_DIR=str(d))
+    assert third == {"source": "compiled", "bits": first["bits"]} and entry.stat().st_size == size
+    off = _child(JSHAPE_NO_CACHE="1")  # no store: the export's jit, the same program
+    assert off == {"source": "jit", "bits": first["bits"]}
+
+
+def test_a_fresh_compile_neither_reads_nor_writes_jaxs_cache():
+    """The store is filled from compiles that bypass JAX's persistent cache (an executable XLA:CPU deserialized
+    does not serialize again completely): with JAX writing every entry, a plain compile adds one, the store's
+    compile of the same program adds none and is not served by the entry that is there."""
+    from jax._src import compilation_cache
+
+    if not compilation_cache.is_persistent_cache_enabled():
+        pytest.skip("JAX's persistent cache is off in this process")
+    folder = jax.config.jax_compilation_cache_dir
+    threshold = jax.config.jax_persistent_cache_min_compile_time_secs
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    try:
+        def count():
+            return sum(1 for f in os.listdir(folder) if f.endswith("-cache"))
+
+        salt = float(np.random.default_rng().integers(1 << 40))  # a program no earlier run compiled
+        def compile_new(a):  # a new jit each time: nothing shared in memory, the same program for JAX's cache
+            return jax.jit(lambda x: jnp.cos(x * salt) + jnp.arange(7.0)).lower(a).compile()
+
+        x = np.linspace(0.0, 1.0, 7)
+        before = count()
+        plain = compile_new(x)
+        assert count() == before + 1
+        again = compile_new(x)
+        assert count() == before + 1  # (a plain compile of the same program is served by JAX's entry)
+        stored, fresh = _executables._compile_fresh(compile_new, (x,))
+        assert fresh and count() == before + 1
+        # what it compiled serializes completely: reloaded, it runs
+        from jax.experimental import serialize_executable as se
+
+        reloaded = se.deserialize_and_load(*se.serialize(stored))
+        for c in (stored, reloaded, again):
+            np.testing.assert_array_equal(np.asarray(c(x)), np.asarray(plain(x)))
+        np.testing.assert_allclose(np.asarray(stored(x)), np.cos(x * salt) + np.arange(7.0), rtol=0, atol=1e-15)
+    finally:
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", threshold)
+
+
+def test_the_size_bound_removes_the_oldest_entries_and_spares_the_new_one(tmp_path, monkeypatch):
+    monkeypatch.setattr(_executables, "MAX_BYTES", 250)
+    paths = [tmp_path / f"k{i}-x.bin" for i in range(5)]
+    for i, p in enumerate(paths):
+        p.write_bytes(b"x" * 100)
+        os.utime(p, (1000 + i, 1000 + i))
+    (tmp_path / ".tmp-other").write_bytes(b"y" * 1000)  # not an entry: never counted or removed
+    _executables._bound(tmp_path, keep=paths[0])  # the entry just written, although the oldest by time
+    assert sorted(p.name for p in tmp_path.glob("*.bin")) == ["k0-x.bin", "k4-x.bin"]
+    assert (tmp_path / ".tmp-other").exists()
+    assert math.isclose(sum(p.stat().st_size for p in tmp_path.glob("*.bin")), 200)
