@@ -29,6 +29,7 @@ import hashlib
 import os
 import tempfile
 import threading
+import time
 from pathlib import Path
 
 import jax
@@ -42,6 +43,9 @@ FORMAT = 1
 
 _ENVIRONMENT = []
 _HITS = threading.local()
+#: What this process's stored executables did: loads from the store (count, seconds) and fresh compiles stored
+#: (the latency benchmark reports the load time as its own column: JAX's monitoring does not see it).
+STATS = {"loads": 0, "load_s": 0.0, "stored": 0}
 
 
 def directory():
@@ -117,13 +121,17 @@ def _write(path, payload):
 
 
 def _bound(folder, keep):
-    """Remove the oldest entries (by modification time, refreshed on every load) beyond :data:`MAX_BYTES`."""
+    """Remove the oldest entries (by modification time, refreshed on every load) beyond :data:`MAX_BYTES`, and
+    temporary files older than an hour (a writer that died before its rename)."""
     entries = []
+    stale = time.time() - 3600.0
     for e in os.scandir(folder):
         try:
             if e.name.endswith(".bin"):
                 st = e.stat()
                 entries.append((st.st_mtime, st.st_size, Path(e.path)))
+            elif e.name.startswith(".tmp-") and e.stat().st_mtime < stale:
+                _remove(Path(e.path))
         except OSError:
             pass
     total = sum(s for _, s, _ in entries)
@@ -194,11 +202,14 @@ class StoredExecutable:
         except OSError:
             payload = None
         if payload is not None:
+            t0 = time.perf_counter()
             try:
                 compiled = se.deserialize_and_load(payload, in_tree, out_tree)
                 self._devices = _devices_of(compiled)
                 os.utime(self.path)  # recently used: the size bound removes the oldest first
                 self.source = "store"
+                STATS["loads"] += 1
+                STATS["load_s"] += time.perf_counter() - t0
                 return compiled
             except Exception:  # noqa: BLE001 - a damaged or foreign entry: compile again
                 _remove(self.path)
@@ -214,6 +225,7 @@ class StoredExecutable:
                 payload, t_in, t_out = se.serialize(compiled)
                 if (t_in, t_out) == (in_tree, out_tree):
                     _write(self.path, payload)
+                    STATS["stored"] += 1
             except Exception:  # noqa: BLE001 - not storing is only a missed speed-up
                 pass
         return compiled

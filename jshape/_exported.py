@@ -2,8 +2,11 @@
 
 With JAX's persistent compilation cache warm, what a fresh process still pays
 for a kernel is Python tracing and lowering (measured for the shared family
-kernel: 0.8 s + 0.5 s of a 2 s first solve).  An exported kernel skips both: its
-StableHLO is deserialized (~5 ms) and compiled (a cache hit when warm).
+kernel: 0.8 s + 0.5 s of a 2 s first solve).  An exported kernel skips the
+tracing: its StableHLO is deserialized (~5 ms) and compiled; when jshape
+configured the cache directory, its executable is kept in jshape's own store
+and a warm process loads it without lowering the export either
+(:mod:`jshape._executables`, docs/decisions.md D78).
 
 Each kernel is registered with the functions and classes its program is
 built from; the build script ``experiments/export_kernels.py`` writes

@@ -8,6 +8,7 @@ import math
 import os
 import subprocess
 import sys
+import time
 
 import jax
 import jax.numpy as jnp
@@ -70,6 +71,7 @@ def test_a_fresh_compile_neither_reads_nor_writes_jaxs_cache():
             return sum(1 for f in os.listdir(folder) if f.endswith("-cache"))
 
         salt = float(np.random.default_rng().integers(1 << 40))  # a program no earlier run compiled
+
         def compile_new(a):  # a new jit each time: nothing shared in memory, the same program for JAX's cache
             return jax.jit(lambda x: jnp.cos(x * salt) + jnp.arange(7.0)).lower(a).compile()
 
@@ -98,8 +100,10 @@ def test_the_size_bound_removes_the_oldest_entries_and_spares_the_new_one(tmp_pa
     for i, p in enumerate(paths):
         p.write_bytes(b"x" * 100)
         os.utime(p, (1000 + i, 1000 + i))
-    (tmp_path / ".tmp-other").write_bytes(b"y" * 1000)  # not an entry: never counted or removed
+    (tmp_path / ".tmp-other").write_bytes(b"y" * 1000)  # another writer's, not yet renamed: not an entry
+    (tmp_path / ".tmp-dead").write_bytes(b"z" * 1000)   # a writer that died two hours ago: removed
+    os.utime(tmp_path / ".tmp-dead", (time.time() - 7200,) * 2)
     _executables._bound(tmp_path, keep=paths[0])  # the entry just written, although the oldest by time
     assert sorted(p.name for p in tmp_path.glob("*.bin")) == ["k0-x.bin", "k4-x.bin"]
-    assert (tmp_path / ".tmp-other").exists()
+    assert (tmp_path / ".tmp-other").exists() and not (tmp_path / ".tmp-dead").exists()
     assert math.isclose(sum(p.stat().st_size for p in tmp_path.glob("*.bin")), 200)
