@@ -194,8 +194,13 @@ class StoredExecutable:
         return jax.tree_util.tree_structure((tuple(range(n)), {})), self.exported.out_tree
 
     def _obtain(self, args):
-        from jax.experimental import serialize_executable as se
-
+        """The executable (loaded from the store, else compiled and stored when fresh), or False: the fallback
+        runs every call (a JAX without executable serialization, or a compile that failed: the jit raises)."""
+        try:
+            from jax.experimental import serialize_executable as se
+        except ImportError:  # pragma: no cover - every JAX jshape supports has it
+            self.source = "fallback"
+            return False
         in_tree, out_tree = self._trees(len(args))
         try:
             payload = self.path.read_bytes()
@@ -215,10 +220,10 @@ class StoredExecutable:
                 _remove(self.path)
         try:
             compiled, fresh = _compile_fresh(self.compile_fn, args)
+            self._devices = _devices_of(compiled)
         except Exception:  # noqa: BLE001 - the export's own jit decides (and raises what it raises)
             self.source = "fallback"
             return False
-        self._devices = _devices_of(compiled)
         self.source = "compiled"
         if fresh:
             try:

@@ -107,3 +107,30 @@ def test_the_size_bound_removes_the_oldest_entries_and_spares_the_new_one(tmp_pa
     assert sorted(p.name for p in tmp_path.glob("*.bin")) == ["k0-x.bin", "k4-x.bin"]
     assert (tmp_path / ".tmp-other").exists() and not (tmp_path / ".tmp-dead").exists()
     assert math.isclose(sum(p.stat().st_size for p in tmp_path.glob("*.bin")), 200)
+
+
+def test_a_compile_that_fails_leaves_every_call_to_the_exports_jit(tmp_path):
+    """The store is only a speed-up: when its compile raises, the fallback (the export's jit) runs every call and
+    decides what is raised; nothing is written."""
+    exported = jax.export.export(jax.jit(jnp.sin), platforms=("cpu",))(np.zeros(3))
+    calls = []
+
+    def failing(*args):
+        raise RuntimeError("no compile here")
+
+    def fallback(*args):
+        calls.append(args)
+        return exported.call(*args)
+
+    fn = _executables.StoredExecutable("probe", exported.serialize(), exported, {}, failing, fallback, tmp_path)
+    x = np.linspace(0.0, 1.0, 3)
+    for _ in range(2):
+        np.testing.assert_allclose(np.asarray(fn(x)), np.sin(x), rtol=0, atol=1e-15)
+    assert fn.source == "fallback" and len(calls) == 2 and not list(tmp_path.iterdir())
+    # and with a working compile: stored, then a second wrapper (another process's view) loads it
+    compile_fn = lambda *a: jax.jit(exported.call).lower(*a).compile()  # noqa: E731
+    first = _executables.StoredExecutable("probe", exported.serialize(), exported, {}, compile_fn, fallback, tmp_path)
+    np.testing.assert_allclose(np.asarray(first(x)), np.sin(x), rtol=0, atol=1e-15)
+    second = _executables.StoredExecutable("probe", exported.serialize(), exported, {}, compile_fn, fallback, tmp_path)
+    np.testing.assert_array_equal(np.asarray(second(x)), np.asarray(first(x)))
+    assert (first.source, second.source, len(calls)) == ("compiled", "store", 2)
