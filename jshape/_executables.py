@@ -190,6 +190,19 @@ class StoredExecutable:
             return self.fallback(*args)
         return compiled(*args)
 
+    def prepare(self, avals):
+        """Compile and store this export's executable for arguments of ``avals`` (``jax.ShapeDtypeStruct``)
+        without running it (``jshape warmup``); returns ``"stored"``, ``"present"`` (already in the store) or
+        ``"not stored"`` (compiled, but JAX's cache served it or the store could not be written)."""
+        if self.path.exists():
+            return "present"
+        with self._lock:
+            stored = STATS["stored"]
+            compiled = self._obtain(avals)
+            if compiled is not False and self.source == "compiled":
+                self._compiled = compiled
+            return "stored" if STATS["stored"] > stored else "not stored"
+
     def _trees(self, n):
         return jax.tree_util.tree_structure((tuple(range(n)), {})), self.exported.out_tree
 

@@ -179,6 +179,54 @@ def load(name, sources, compiler_options=None):
     return fn
 
 
+def _kernel_of(key):
+    """(sources, compiler options) of the shipped export ``key`` as its callers load it, or None."""
+    entry = manifest().get(key) or {}
+    if entry.get("kernel") in KERNELS:
+        kernel = KERNELS[entry["kernel"]]
+        return kernel.sources(), kernel.options
+    from .design import recipes
+
+    name = key.rsplit("_", 1)[0]
+    if name in recipes.EXPORTED:
+        return recipes._kernel_sources(), recipes.EXPORTED[name][2]
+    return None
+
+
+def warm(pattern=None, progress=None):
+    """Compile every shipped export whose key contains ``pattern`` (a string or several; all when None) into
+    jshape's store of
+    executables without running it (``jshape warmup``; docs/decisions.md D78), so that later processes load
+    them; returns ``{key: "stored" | "present" | "not stored" | "stale"}``.  Raises ``ValueError`` when there is
+    no store (``JSHAPE_NO_CACHE=1``, or a JAX cache directory of the user's own)."""
+    import time
+
+    from . import _kernels, plants  # noqa: F401  (register their shape-keyed kernels)
+    from .design import command_opt, convex  # noqa: F401
+
+    if _executables.directory() is None:
+        raise ValueError("warmup needs jshape's own cache directory: it is off (JSHAPE_NO_CACHE=1) or JAX's cache "
+                         "directory was set by the user (JAX_COMPILATION_CACHE_DIR)")
+    patterns = None if pattern is None else ((pattern,) if isinstance(pattern, str) else tuple(pattern))
+    keys = sorted(k for k in manifest() if patterns is None or any(p in k for p in patterns))
+    out = {}
+    for i, key in enumerate(keys):
+        t0 = time.perf_counter()
+        found = _kernel_of(key)
+        fn = load(key, *found) if found else None
+        if not isinstance(fn, _executables.StoredExecutable):
+            out[key] = "stale"  # no current export (or one calling LAPACK): it compiles when first used
+        else:
+            avals = []
+            for spec in manifest()[key]["inputs"]:
+                dtype, shape = re.fullmatch(r"(\w+)\[(.*)\]", spec).groups()
+                avals.append(jax.ShapeDtypeStruct(tuple(int(n) for n in shape.split(",") if n.strip()), dtype))
+            out[key] = fn.prepare(avals)
+        if progress:
+            progress(f"[{i + 1}/{len(keys)}] {key}: {out[key]} ({time.perf_counter() - t0:.2f} s)")
+    return out
+
+
 def write(name, fn, args, sources):
     """Export ``fn`` (flat arrays in, flat arrays out) at ``args`` and record it in the manifest (build script)."""
     _DIR.mkdir(exist_ok=True)

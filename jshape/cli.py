@@ -7,6 +7,7 @@ Subcommands (``jshape SUBCOMMAND --help`` for each)::
     jshape sens NAME [NAME ...] --omega W [--zeta Z] [--vtol V]
                 [--duration D | --periods P] [--segments N] [--surface] --out FILE.png
     jshape tables [--figures] [--out DIR] [--quick]
+    jshape warmup [--kernels TEXT,...] [--quiet] compile the shipped kernels once (docs/decisions.md D78)
 
 ``shaper`` prints a catalog shaper (:data:`jshape.shapers.CATALOG`, names with
 dashes or underscores, any case): its impulses, duration, residual vibration
@@ -29,6 +30,7 @@ import difflib
 import json
 import math
 import sys
+import time
 import warnings
 
 PROG = "jshape"
@@ -546,6 +548,24 @@ def _cmd_audit(args):
     return 0
 
 
+def _cmd_warmup(args):
+    from . import _exported
+
+    t0 = time.perf_counter()
+    try:
+        kernels = None if args.kernels is None else [k.strip() for k in args.kernels.split(",") if k.strip()]
+        out = _exported.warm(kernels, None if args.quiet else _note)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    if not out:
+        raise UserError(f"no shipped kernel matches --kernels {args.kernels!r}")
+    counts = {k: sum(v == k for v in out.values()) for k in ("stored", "present", "not stored", "stale")}
+    print(f"{len(out)} shipped kernels in {time.perf_counter() - t0:.1f} s: {counts['stored']} "
+          f"compiled and stored, {counts['present']} already stored, {counts['not stored']} not stored, "
+          f"{counts['stale']} without a current export (they compile when first used)")
+    return 0
+
+
 def _register_measured(sub):
     """Parsers of calibrate, design, export and audit (issue 10)."""
     p = sub.add_parser("calibrate", help="from an accelerometer file to a firmware line, against Klipper's pick",
@@ -673,6 +693,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, metavar="DIR", help="folder for the tables and figures")
     p.add_argument("--quick", action="store_true", help="coarser settings for a fast run")
     p.set_defaults(func=_cmd_tables)
+    p = sub.add_parser("warmup", help="compile the shipped kernels once, so that later processes load them",
+                       description="Compile every shipped kernel (jshape/kernels/) into jshape's store of executables "
+                                   "in its cache directory without running it (docs/decisions.md D78): later "
+                                   "processes load them instead of compiling (e.g. in a container's build step). "
+                                   "Takes about a minute on two cores; a kernel already stored is skipped.")
+    p.add_argument("--kernels", default=None, metavar="TEXT[,TEXT]",
+                   help="only kernels whose name contains one of the comma-separated TEXTs")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.set_defaults(func=_cmd_warmup)
     _register_measured(sub)
     return parser
 

@@ -134,3 +134,37 @@ def test_a_compile_that_fails_leaves_every_call_to_the_exports_jit(tmp_path):
     second = _executables.StoredExecutable("probe", exported.serialize(), exported, {}, compile_fn, fallback, tmp_path)
     np.testing.assert_array_equal(np.asarray(second(x)), np.asarray(first(x)))
     assert (first.source, second.source, len(calls)) == ("compiled", "store", 2)
+
+
+WARMED = r"""
+import json, math
+import jshape
+from jshape import design, shapers, _exported
+r = design.solve("zv", 4.789, 0.1)
+assert abs(float(r.shaper.amplitudes[0]) - 1 / (1 + math.exp(-0.1 * math.pi / math.sqrt(1 - 0.01)))) < 1e-12
+v = float(jshape.insensitivity(shapers.zv(1.0, 0.0), 1.0, 0.0, vtol=0.05))
+assert abs(v - 4 / math.pi * math.asin(0.05)) < 1e-9  # undamped ZV: closed form
+print("CHILD " + json.dumps({k: getattr(fn, "source", "jit") for k, fn in _exported._LOADED.items()
+                              if k != "__manifest__" and fn}))
+"""
+
+
+def test_warmup_stores_what_later_processes_load(tmp_path):
+    """``jshape warmup`` compiles shipped kernels into the store without running them, with the sources and options
+    their real callers use: a later process running a solve and an insensitivity loads both from the store."""
+    env = {k: v for k, v in os.environ.items() if k not in ("JSHAPE_CACHE_DIR", "JSHAPE_NO_CACHE", "JSHAPE_NO_EXPORT")}
+    env["JSHAPE_CACHE_DIR"] = str(tmp_path / "cache")
+    keys = "solve_lanes_small,all_kinds-53ff06f845588f51"  # the family kernel of a solve, the band scan of ZV
+    cmd = [sys.executable, "-m", "jshape", "warmup", "--kernels", keys]
+    first = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    assert first.returncode == 0, first.stderr[-3000:]
+    assert "2 shipped kernels" in first.stdout and "2 compiled and stored" in first.stdout, first.stdout
+    again = subprocess.run(cmd + ["--quiet"], capture_output=True, text=True, timeout=300, env=env)
+    assert again.returncode == 0 and "2 already stored" in again.stdout and again.stderr == "", again
+    child = subprocess.run([sys.executable, "-c", WARMED], capture_output=True, text=True, timeout=300, env=env)
+    assert child.returncode == 0, child.stderr[-3000:]
+    sources = json.loads(next(s for s in child.stdout.splitlines() if s.startswith("CHILD "))[6:])
+    assert sources["solve_lanes_small"] == sources["all_kinds-53ff06f845588f51"] == "store", sources
+    off = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=dict(env, JSHAPE_NO_CACHE="1"))
+    lines = off.stderr.strip().splitlines()
+    assert off.returncode == 2 and len(lines) == 1 and lines[0].startswith("jshape: error: warmup needs"), off.stderr
