@@ -195,9 +195,8 @@ def _kernel_of(key):
 
 def warm(pattern=None, progress=None):
     """Compile every shipped export whose key contains ``pattern`` (a string or several; all when None) into
-    jshape's store of
-    executables without running it (``jshape warmup``; docs/decisions.md D78), so that later processes load
-    them; returns ``{key: "stored" | "present" | "not stored" | "stale"}``.  Raises ``ValueError`` when there is
+    jshape's store of executables without running it (``jshape warmup``; docs/decisions.md D78), so that later
+    processes load them; returns ``{key: "stored" | "present" | "not stored" | "stale"}``.  Raises ``ValueError`` when there is
     no store (``JSHAPE_NO_CACHE=1``, or a JAX cache directory of the user's own)."""
     import time
 

@@ -13,7 +13,6 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from jshape import _executables
 
@@ -55,43 +54,42 @@ def test_a_second_process_runs_the_stored_executable_with_the_same_bits(tmp_path
     assert off == {"source": "jit", "bits": first["bits"]}
 
 
-def test_a_fresh_compile_neither_reads_nor_writes_jaxs_cache():
+FRESH = r"""
+import os
+import numpy as np, jax, jax.numpy as jnp
+import jshape
+from jshape import _executables
+from jax.experimental import serialize_executable as se
+folder = jax.config.jax_compilation_cache_dir
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)  # JAX writes every entry
+count = lambda: sum(1 for f in os.listdir(folder) if f.endswith("-cache"))
+def compile_new(a):  # a new jit each time: nothing shared in memory, the same program for JAX's cache
+    return jax.jit(lambda x: jnp.cos(x * 3.0) + jnp.arange(7.0)).lower(a).compile()
+x = np.linspace(0.0, 1.0, 7)
+before = count()
+plain = compile_new(x)
+assert count() == before + 1, "a plain compile writes JAX's entry"
+again = compile_new(x)  # served by that entry
+stored, fresh = _executables._compile_fresh(compile_new, (x,))
+assert fresh, "the store's compile was served by JAX's entry"
+assert count() == before + 1, "the store's compile wrote JAX's cache"
+reloaded = se.deserialize_and_load(*se.serialize(stored))  # what it compiled serializes completely
+for c in (stored, reloaded, again):
+    np.testing.assert_array_equal(np.asarray(c(x)), np.asarray(plain(x)))
+np.testing.assert_allclose(np.asarray(stored(x)), np.cos(x * 3.0) + np.arange(7.0), rtol=0, atol=1e-15)
+print("OK")
+"""
+
+
+def test_a_fresh_compile_neither_reads_nor_writes_jaxs_cache(tmp_path):
     """The store is filled from compiles that bypass JAX's persistent cache (an executable XLA:CPU deserialized
     does not serialize again completely): with JAX writing every entry, a plain compile adds one, the store's
-    compile of the same program adds none and is not served by the entry that is there."""
-    from jax._src import compilation_cache
-
-    if not compilation_cache.is_persistent_cache_enabled():
-        pytest.skip("JAX's persistent cache is off in this process")
-    folder = jax.config.jax_compilation_cache_dir
-    threshold = jax.config.jax_persistent_cache_min_compile_time_secs
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    try:
-        def count():
-            return sum(1 for f in os.listdir(folder) if f.endswith("-cache"))
-
-        salt = float(np.random.default_rng().integers(1 << 40))  # a program no earlier run compiled
-
-        def compile_new(a):  # a new jit each time: nothing shared in memory, the same program for JAX's cache
-            return jax.jit(lambda x: jnp.cos(x * salt) + jnp.arange(7.0)).lower(a).compile()
-
-        x = np.linspace(0.0, 1.0, 7)
-        before = count()
-        plain = compile_new(x)
-        assert count() == before + 1
-        again = compile_new(x)
-        assert count() == before + 1  # (a plain compile of the same program is served by JAX's entry)
-        stored, fresh = _executables._compile_fresh(compile_new, (x,))
-        assert fresh and count() == before + 1
-        # what it compiled serializes completely: reloaded, it runs
-        from jax.experimental import serialize_executable as se
-
-        reloaded = se.deserialize_and_load(*se.serialize(stored))
-        for c in (stored, reloaded, again):
-            np.testing.assert_array_equal(np.asarray(c(x)), np.asarray(plain(x)))
-        np.testing.assert_allclose(np.asarray(stored(x)), np.cos(x * salt) + np.arange(7.0), rtol=0, atol=1e-15)
-    finally:
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", threshold)
+    compile of the same program adds none and is not served by the entry that is there (in a fresh process with
+    its own directory: the suite's shared one is written by the other workers meanwhile)."""
+    env = {k: v for k, v in os.environ.items() if k not in ("JSHAPE_NO_CACHE", "JAX_COMPILATION_CACHE_DIR")}
+    env["JSHAPE_CACHE_DIR"] = str(tmp_path / "cache")
+    p = subprocess.run([sys.executable, "-c", FRESH], capture_output=True, text=True, timeout=300, env=env)
+    assert p.returncode == 0 and "OK" in p.stdout, p.stderr[-3000:]
 
 
 def test_the_size_bound_removes_the_oldest_entries_and_spares_the_new_one(tmp_path, monkeypatch):
