@@ -129,6 +129,12 @@ class _LPSolution:
     value: float = float("nan")   # proved min over the family of int psi - offset (> 0: infeasible)
 
 
+#: Exchanged polygon directions kept per curve sample (the most recent ones), besides the 8 fixed ones.  With 4 the
+#: exchange cycled -- a dropped direction was violated again -- and needed 8-12 LP rounds per probe; 16 measured
+#: 38 % less solver time over the reliability campaign's 60 composed problems and verified 5 more (D79).
+_KEEP_DIRECTIONS = 16
+
+
 class _DurationLP:
     """Phase-1 LP of a convex problem at a duration D (normalised units), with direction and column exchange."""
 
@@ -216,7 +222,8 @@ class _DurationLP:
         for _ in range(rounds):
             # rows in the order (zero row i, direction) then (curve k, direction): index arrays, one product
             z_i, z_th = np.repeat(np.arange(nz), zdir.size), np.tile(zdir, nz)
-            c_dirs = [np.concatenate([base, self.dirs[k][-4:]]) for k in range(F_c.shape[0])]
+            # the 8 fixed polygon directions and the last _KEEP_DIRECTIONS exchanged ones of the sample (D79)
+            c_dirs = [np.concatenate([base, self.dirs[k][-_KEEP_DIRECTIONS:]]) for k in range(F_c.shape[0])]
             c_k = np.repeat(np.arange(F_c.shape[0]), [d.size for d in c_dirs]).astype(int)
             c_th = np.concatenate(c_dirs) if c_dirs else np.zeros(0)
             rot_z, rot_c = np.exp(-1j * z_th), np.exp(-1j * c_th)
