@@ -176,17 +176,18 @@ class StoredExecutable:
         self.source = None
         self._compiled = None
         self._devices = None
+        self._one_device = jax.device_count() == 1  # every array is on it: no placement check per call
         self._lock = threading.Lock()
 
     def __call__(self, *args):
         if self._compiled is None:
-            if not _placed_on(args, {jax.devices()[0]}):
+            if not (self._one_device or _placed_on(args, {jax.devices()[0]})):
                 return self.fallback(*args)
             with self._lock:
                 if self._compiled is None:
                     self._compiled = self._obtain(args)
         compiled = self._compiled
-        if compiled is False or not _placed_on(args, self._devices):
+        if compiled is False or not (self._one_device or _placed_on(args, self._devices)):
             return self.fallback(*args)
         return compiled(*args)
 
