@@ -55,9 +55,14 @@ def _code(h, code):
 def source_hash(sources):
     """SHA-256 fingerprint of the functions and classes a kernel is built from: their bytecode and constants
     (classes: every method, property and field), so that a change of logic makes an export stale and nothing
-    else does.  Computed from the loaded code objects (~1 ms; reading sources with ``inspect`` took 0.1 s)."""
+    else does.  Computed from the loaded code objects (~1 ms; reading sources with ``inspect`` took 0.1 s).
+    A string stands for code that is not imported to check an export (a dependency's name and version, see
+    :func:`package_version`)."""
     h = hashlib.sha256()
     for obj in sources:
+        if isinstance(obj, str):
+            h.update(f"str:{obj}".encode())
+            continue
         h.update(f"{obj.__module__}.{obj.__qualname__}".encode())
         if inspect.isclass(obj):
             h.update(repr(getattr(obj, "__dataclass_fields__", {}).keys()).encode())
@@ -69,6 +74,17 @@ def source_hash(sources):
         else:
             _code(h, obj.__code__)
     return h.hexdigest()
+
+
+def package_version(name):
+    """``"name version"`` of an installed distribution, read from its metadata without importing it (a kernel
+    source for dependencies whose code a shipped export holds but whose import its caller skips: optax, 0.1 s)."""
+    from importlib import metadata
+
+    try:
+        return f"{name} {metadata.version(name)}"
+    except metadata.PackageNotFoundError:
+        return f"{name} (no metadata)"
 
 
 def module_sources(*modules):

@@ -101,6 +101,33 @@ def test_command_export_runs_and_reports_what_an_independent_evaluation_measures
     assert abs(d.sum() - 1.5 * 2 * np.pi / 4.789) <= 1e-12 and len(d) == res.segments
 
 
+# a fresh process: the command optimiser's module, its shipped export's fingerprint check and the export's loading
+COMMAND_WITHOUT_OPTAX = r"""
+import sys
+from importlib import metadata
+from jshape import _exported as E
+from jshape.design import command_opt as co
+keys = [k for k, v in E.manifest().items() if v.get("kernel") == "command_run"]
+fns = [E.load(k, co._run.sources(), co._run.options) for k in keys]
+print("RESULT", len(keys), all(f is not None for f in fns), "optax" in sys.modules,
+      f"optax {metadata.version('optax')}" in co._run.sources())
+"""
+
+
+def test_the_command_kernel_is_checked_and_loaded_without_importing_optax():
+    """optax (0.1 s of import) is traced into the command kernel; its shipped exports run without it, so the module
+    imports it at trace time only and the exports' fingerprint holds optax's version instead of its functions: in a
+    fresh process every command export is current and loads, and optax stays unimported."""
+    import subprocess
+    import sys
+
+    p = subprocess.run([sys.executable, "-c", COMMAND_WITHOUT_OPTAX], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    n, loaded, imported, versioned = next(s for s in p.stdout.splitlines() if s.startswith("RESULT")).split()[1:]
+    assert int(n) >= 1 and loaded == "True" and versioned == "True", p.stdout
+    assert imported == "False", "the command path imported optax"
+
+
 # a fresh process: the smallest shipped export that calls no LAPACK routine runs without jaxlib's LAPACK
 # initialisation (which imports scipy.linalg), and a linear solve afterwards still initialises LAPACK and is right
 LAPACK_FREE = r"""

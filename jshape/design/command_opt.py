@@ -83,7 +83,6 @@ from typing import Any, Optional
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from .. import _exported
 from .. import validation as _v
@@ -437,6 +436,8 @@ def _run_fn(init, gain, masks, taus, distance, omega, zeta, vtol, bounds, weight
     segment count); ``taus`` and every bound [N].  Returns a dict of [N, ...] arrays: the surrogate's final
     width, penalty and change over the last 10 % of steps, and the exact scores of the final layout.
     """
+    import optax  # at trace time only: a call served by a shipped export never loads it (0.1 s of import)
+
     s = jnp.linspace(1.0 / spec.n_band, 1.0, spec.n_band)
     lo_max = 0.999 * min(1.0, 1.0 - spec.window[0])
     hi_max = 0.999 * (spec.window[1] - 1.0)
@@ -487,8 +488,9 @@ def _kernel_sources():
     """What the command kernel is built from: every function and class of the modules it traces through."""
     from .. import commands, types, vibration
 
+    # optax by its version (its Adam and schedule are traced into the kernel; importing it to hash them costs 0.1 s)
     return _exported.module_sources(sys.modules[__name__], commands, K, types, vibration) + (
-        optax.adam, optax.cosine_decay_schedule)
+        _exported.package_version("optax"),)
 
 
 #: The command optimiser's kernel: jitted, and exported ahead of time for the argument structures of the README's
