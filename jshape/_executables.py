@@ -20,13 +20,19 @@ loads it with ``jax.experimental.serialize_executable`` -- no lowering, no cache
   nothing); an entry that does not load is removed and compiled again; the folder is bounded
   (:data:`MAX_BYTES`, oldest entries removed first). The files are pickles of native code, trusted exactly as
   JAX's own cache directory is.
-* **One device.** The executable runs on the device it was compiled for (the default one); a call whose arrays
-  are committed to another device (the sharded row blocks) goes to the export's jit, as before.
+* **Every device from one compile.** The executable is compiled for the default device; a call whose arrays are
+  committed to another device (the sharded row blocks of :func:`jshape._sharding.map_rows`) runs the same
+  executable loaded again onto that device (its device assignment replaced at load, :func:`_relocated`): the
+  same machine code, so the same bits, for a load (~0.1-0.4 s) instead of a compile per device (~5 s for the
+  command search; D81). Arrays spread over several devices, or an executable that cannot be relocated, go to
+  the export's jit.
 """
 from __future__ import annotations
 
 import hashlib
+import io
 import os
+import pickle
 import tempfile
 import threading
 import time
@@ -45,7 +51,7 @@ _ENVIRONMENT = []
 _HITS = threading.local()
 #: What this process's stored executables did: loads from the store (count, seconds) and fresh compiles stored
 #: (the latency benchmark reports the load time as its own column: JAX's monitoring does not see it).
-STATS = {"loads": 0, "load_s": 0.0, "stored": 0}
+STATS = {"loads": 0, "load_s": 0.0, "stored": 0, "relocated": 0}
 
 
 def directory():
@@ -160,11 +166,52 @@ def _placed_on(args, devices):
                for x in args)
 
 
+def _committed_device(args):
+    """The one device every committed argument is on; None when none is committed or they span several."""
+    devices = set()
+    for x in args:
+        if isinstance(x, jax.Array) and x.committed:
+            devices |= x.sharding.device_set
+    return next(iter(devices)) if len(devices) == 1 else None
+
+
+class _Relocating(pickle.Unpickler):
+    """Reads what ``jax.experimental.serialize_executable.serialize`` wrote (its persistent ids: the executable,
+    devices, the client) with every device, and the executable's device assignment, replaced by ``device``."""
+
+    def __init__(self, file, device):
+        super().__init__(file)
+        self.device = device
+
+    def persistent_load(self, pid):
+        import numpy as np
+        from jax._src.lib import xla_client as xc
+
+        if pid[0] == "exec":
+            options = xc.CompileOptions()
+            options.device_assignment = xc.DeviceAssignment.create(np.array([[self.device.id]]))
+            return self.device.client.deserialize_executable(pid[1], executable_devices=xc.DeviceList((self.device,)),
+                                                             compile_options=options)
+        if pid[0] == "device":
+            return self.device
+        if pid[0] == "client":
+            return self.device.client
+        raise pickle.UnpicklingError(f"unknown persistent id {pid[0]!r}")
+
+
+def _relocated(payload, in_tree, out_tree, device):
+    """The stored executable ``payload`` as a ``jax.stages.Compiled`` that runs on ``device`` (the steps of
+    ``serialize_executable.deserialize_and_load``, with the device assignment replaced)."""
+    unloaded, args_info_flat, no_kwargs = _Relocating(io.BytesIO(payload), device).load()
+    return jax.stages.Compiled(unloaded.load(), [], in_tree.unflatten(args_info_flat), out_tree, no_kwargs=no_kwargs)
+
+
 class StoredExecutable:
     """An export as a callable on its flat arrays, run by its stored executable (see the module doc).
 
     ``compile_fn(*args)`` compiles the export (a ``jax.stages.Compiled``); ``fallback(*args)`` is its jit, for
-    calls placed on another device and wherever the store cannot be used.  ``source`` says what the first call
+    arguments spread over several devices, a first call placed off the default device, and wherever the store
+    cannot be used; a later call committed to one other device runs the executable loaded onto that device.  ``source`` says what the first call
     did: ``"store"`` (loaded without lowering), ``"compiled"`` (compiled; stored when fresh), ``"fallback"``.
     """
 
@@ -177,6 +224,8 @@ class StoredExecutable:
         self._compiled = None
         self._devices = None
         self._one_device = jax.device_count() == 1  # every array is on it: no placement check per call
+        self._payload = None  # the serialized executable, kept for other devices (multi-device processes only)
+        self._elsewhere = {}  # device -> the executable loaded onto it, or False (that device runs the fallback)
         self._lock = threading.Lock()
 
     def __call__(self, *args):
@@ -187,9 +236,29 @@ class StoredExecutable:
                 if self._compiled is None:
                     self._compiled = self._obtain(args)
         compiled = self._compiled
-        if compiled is False or not (self._one_device or _placed_on(args, self._devices)):
+        if compiled is False:
             return self.fallback(*args)
-        return compiled(*args)
+        if self._one_device or _placed_on(args, self._devices):
+            return compiled(*args)
+        return self._on_other_device(args)
+
+    def _on_other_device(self, args):
+        """A call committed to another device: this executable loaded onto that device (once per device)."""
+        device = _committed_device(args)
+        if device is None or self._payload is None:
+            return self.fallback(*args)
+        moved = self._elsewhere.get(device)
+        if moved is None:
+            with self._lock:
+                moved = self._elsewhere.get(device)
+                if moved is None:
+                    try:
+                        moved = _relocated(self._payload, *self._trees(len(args)), device)
+                        STATS["relocated"] += 1
+                    except Exception:  # noqa: BLE001 - a jaxlib that refuses the new assignment: the export's jit
+                        moved = False
+                    self._elsewhere[device] = moved
+        return moved(*args) if moved is not False else self.fallback(*args)
 
     def prepare(self, avals):
         """Compile and store this export's executable for arguments of ``avals`` (``jax.ShapeDtypeStruct``)
@@ -203,6 +272,10 @@ class StoredExecutable:
             if compiled is not False and self.source == "compiled":
                 self._compiled = compiled
             return "stored" if STATS["stored"] > stored else "not stored"
+
+    def _keep(self, payload):
+        if not self._one_device:
+            self._payload = payload
 
     def _trees(self, n):
         return jax.tree_util.tree_structure((tuple(range(n)), {})), self.exported.out_tree
@@ -223,8 +296,11 @@ class StoredExecutable:
         if payload is not None:
             t0 = time.perf_counter()
             try:
-                compiled = se.deserialize_and_load(payload, in_tree, out_tree)
+                # onto the default device: without execution_devices JAX assigns it every device of the process,
+                # and in a multi-device process the executable then expects one shard per device (D81)
+                compiled = se.deserialize_and_load(payload, in_tree, out_tree, execution_devices=[jax.devices()[0]])
                 self._devices = _devices_of(compiled)
+                self._keep(payload)
                 os.utime(self.path)  # recently used: the size bound removes the oldest first
                 self.source = "store"
                 STATS["loads"] += 1
@@ -243,6 +319,7 @@ class StoredExecutable:
             try:
                 payload, t_in, t_out = se.serialize(compiled)
                 if (t_in, t_out) == (in_tree, out_tree):
+                    self._keep(payload)
                     _write(self.path, payload)
                     STATS["stored"] += 1
             except Exception:  # noqa: BLE001 - not storing is only a missed speed-up

@@ -96,8 +96,9 @@ def map_rows(fn, n_devices, args, row_mask, *, lanes, **static):
     once; on one device the blocks are dispatched from a pool of host threads (:func:`run_blocks`), so they
     run at once on the cores.  The first device's blocks are passed uncommitted (JAX's default device), so
     they reuse the executable of a one-device call, in memory and in the persistent cache, whose key on the
-    CPU includes the device assignment: only the other devices compile anew.  Returns the outputs as NumPy
-    arrays [N, ...].
+    CPU includes the device assignment: only the other devices compile anew -- except a kernel served by
+    jshape's executable store (:mod:`jshape._executables`), which loads its one executable onto each other
+    device instead (D81).  Returns the outputs as NumPy arrays [N, ...].
     """
     row_mask = tuple(bool(r) for r in row_mask)
     leaves = [x for a, r in zip(args, row_mask) if r for x in jax.tree.leaves(a)]

@@ -28,10 +28,13 @@ print("OK")
 
 # optimize_commands and pareto_front (gradient search) on 4 devices against the same calls on one.  Each batch spans
 # two blocks: 1 duration x 4 counts x 16 starts = 64 command rows (blocks of 32) -- the call of the latency benchmark
-# and tests/test_exported.py, so the one-device half loads its shipped export and the suite's shared compilation
-# cache, and only the second device compiles -- and 2 durations x 2 counts x 5 starts = 20 front rows (blocks of 16).
+# and tests/test_exported.py, whose shipped export runs from jshape's executable store: compiled once for the
+# first device and loaded onto the second (D81) -- and 2 durations x 2 counts x 5 starts = 20 front rows (blocks
+# of 16).  DIGEST: the command results' bits, compared across two processes sharing one cache directory.
 COMMANDS_AND_FRONTS = r"""
+import hashlib, json, sys
 import numpy as np, jax, jshape
+from jshape import _executables
 from jshape.design import optimize_commands, pareto_front
 assert jax.device_count() == 4
 Td = 2 * np.pi / 4.789
@@ -41,12 +44,17 @@ for a, b in zip(one, four):
     assert (a.insensitivity, a.segments, a.constraint_residual) == (b.insensitivity, b.segments, b.constraint_residual)
     assert all(np.array_equal(np.asarray(x), np.asarray(y))
                for x, y in zip(jax.tree.leaves(a.command), jax.tree.leaves(b.command)))
-fk = dict(durations=[0.6, 1.0], bound=False, counts=(2, 3), seeds=5, n_first=40, n_out=2, n_in=20, on_fail="ignore")
-f1, f4 = pareto_front("positive", **fk), pareto_front("positive", shard=4, **fk)
-for x, y in zip((f1.insensitivity, f1.edges, f1.shapers.amplitudes, f1.shapers.times),
-                (f4.insensitivity, f4.edges, f4.shapers.amplitudes, f4.shapers.times)):
-    assert np.array_equal(np.asarray(x), np.asarray(y))
-assert np.all(np.asarray(f4.insensitivity) > 0) and all(r.insensitivity > 0 for r in four)
+digest = hashlib.sha256(b"".join(np.asarray(x).tobytes() for r in one for x in jax.tree.leaves(r.command)))
+print("DIGEST", digest.hexdigest(), repr(one[0].insensitivity))
+print("STATS", json.dumps(_executables.STATS))
+if sys.argv[1] == "fronts":
+    fk = dict(durations=[0.6, 1.0], bound=False, counts=(2, 3), seeds=5, n_first=40, n_out=2, n_in=20,
+              on_fail="ignore")
+    f1, f4 = pareto_front("positive", **fk), pareto_front("positive", shard=4, **fk)
+    for x, y in zip((f1.insensitivity, f1.edges, f1.shapers.amplitudes, f1.shapers.times),
+                    (f4.insensitivity, f4.edges, f4.shapers.amplitudes, f4.shapers.times)):
+        assert np.array_equal(np.asarray(x), np.asarray(y))
+    assert np.all(np.asarray(f4.insensitivity) > 0) and all(r.insensitivity > 0 for r in four)
 print("OK")
 """
 
@@ -63,10 +71,29 @@ def test_solve_batch_sharded_over_four_devices_is_bit_identical():
     assert p.returncode == 0 and "OK" in p.stdout, p.stderr[-3000:]
 
 
-def test_commands_and_front_search_sharded_over_four_devices_are_bit_identical():
-    p = subprocess.run([sys.executable, "-c", COMMANDS_AND_FRONTS], capture_output=True, text=True, timeout=900,
-                       env=_env(XLA_FLAGS="--xla_force_host_platform_device_count=4"))
-    assert p.returncode == 0 and "OK" in p.stdout, p.stderr[-3000:]
+def test_commands_and_front_search_sharded_over_four_devices_are_bit_identical(tmp_path):
+    """Sharded equals one device bit for bit, for the command search and the front's gradient search; and the
+    command search's stored executable (D78) serves a multi-device process: the first process compiles it once
+    for the first device and runs the second device's block on the same executable loaded onto that device
+    (D81), and a second process sharing the cache directory loads it from the store -- onto one device, not
+    onto all four (before D81 that load made a 4-shard executable and the call failed) -- with the same bits."""
+    import json
+
+    def run(what):
+        env = _env(XLA_FLAGS="--xla_force_host_platform_device_count=4", JSHAPE_CACHE_DIR=str(tmp_path))
+        for off in ("JSHAPE_NO_CACHE", "JAX_COMPILATION_CACHE_DIR"):  # the store needs jshape's own directory
+            env.pop(off, None)
+        p = subprocess.run([sys.executable, "-c", COMMANDS_AND_FRONTS, what], capture_output=True, text=True,
+                           timeout=900, env=env)
+        assert p.returncode == 0 and "OK" in p.stdout, p.stderr[-3000:]
+        lines = {s.split()[0]: s.split(None, 1)[1] for s in p.stdout.splitlines() if s.startswith(("DIGEST", "STATS"))}
+        return lines["DIGEST"], json.loads(lines["STATS"])
+
+    first, stats1 = run("fronts")
+    assert stats1["stored"] >= 1 and stats1["relocated"] >= 1, stats1
+    second, stats2 = run("commands")
+    assert stats2["loads"] >= 1 and stats2["relocated"] >= 1 and stats2["stored"] == 0, stats2
+    assert second == first
 
 
 def _free_port():
