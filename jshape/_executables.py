@@ -211,8 +211,9 @@ class StoredExecutable:
 
     ``compile_fn(*args)`` compiles the export (a ``jax.stages.Compiled``); ``fallback(*args)`` is its jit, for
     arguments spread over several devices, a first call placed off the default device, and wherever the store
-    cannot be used; a later call committed to one other device runs the executable loaded onto that device.  ``source`` says what the first call
-    did: ``"store"`` (loaded without lowering), ``"compiled"`` (compiled; stored when fresh), ``"fallback"``.
+    cannot be used; a later call committed to one other device runs the executable loaded onto that device.
+    ``source`` says what the first call did: ``"store"`` (loaded without lowering), ``"compiled"`` (compiled;
+    stored when fresh), ``"fallback"``.
     """
 
     def __init__(self, name, blob, exported, options, compile_fn, fallback, folder):
