@@ -6,8 +6,12 @@ split the wall time: ``import`` (import jax and jshape), ``trace`` (jaxpr tracin
 jshape's own store, D78, which JAX's events do not see) and ``run`` (everything else: execution, NumPy, LPs,
 Python).  Overlapping spans of one kind (nested jits) are merged, so nothing is counted twice.  The unit is L0, a
 fresh ``python -c "import jax, jax.numpy as jnp; jax.jit(jnp.sin)(1.).block_until_ready()"``, measured in the same
-run (median of 5).  *cold* = an empty cache directory (``JSHAPE_CACHE_DIR``), *warm* = the same directory again
-(median of ``--repeat`` runs).
+run: once as the median of 5 at the start, and once right before every task's child, so that each ratio ``xL0`` is
+taken pair by pair (a child's wall over the L0 run just before it; warm rows: the median over the ``--repeat``
+pairs) and the machine's drift during the run does not move it (this 2-core box's L0 ranged 0.80-1.52 s within
+one day).  *cold* = an empty cache directory (``JSHAPE_CACHE_DIR``), *warm* = the same directory again (median of
+``--repeat`` runs).  The one-off table's SciPy baseline runs right after each warm jshape table, paired the same
+way.
 
     python experiments/benchmarks/latency.py                 # every task, writes docs/results/benchmark_latency.md
     python experiments/benchmarks/latency.py --tasks solve   # a subset
@@ -145,13 +149,26 @@ def run_child(code, env, timeout=900):
     return out
 
 
+def l0_once(env):
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", L0_CODE], env=env, check=True, capture_output=True)
+    return time.perf_counter() - t0
+
+
 def l0(env, n=5):
-    times = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-c", L0_CODE], env=env, check=True, capture_output=True)
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    return statistics.median(l0_once(env) for _ in range(n))
+
+
+PAIR_L0 = []  # every pair's L0, for the page
+
+
+def paired(body, env, base_env):
+    """One task child with an L0 run just before it: the child's record with ``l0`` and ``ratio`` (wall / l0)."""
+    unit = l0_once(base_env)
+    PAIR_L0.append(unit)
+    r = run_child(body, env)
+    r["l0"], r["ratio"] = unit, r["wall"] / unit
+    return r
 
 
 #: JAX's dtype extension, imported by every ``import jax``: 0.7.0 spent ~1 s of CPU registering NumPy ufunc loops
@@ -189,7 +206,7 @@ def main(argv=None):
     head = (f"{'task':44s} {'cache':5s} {'wall':>6s} {'xL0':>5s} {'target':>7s} {'import':>6s} {'trace':>6s} "
             f"{'lower':>6s} {'compile':>7s} {'load':>5s} {'run':>6s}")
     emit(head)
-    results = {}
+    results, scipy = {}, []
     for name in args.tasks:
         label, code, target = TASKS[name]
         if name == "readme":
@@ -197,30 +214,38 @@ def main(argv=None):
         body = HARNESS.replace("TASK", code)
         with tempfile.TemporaryDirectory() as cache:
             env = dict(base_env, JSHAPE_CACHE_DIR=cache, MPLBACKEND="Agg")
-            cold = run_child(body, env)
-            warm = [run_child(body, env) for _ in range(args.repeat)]
+            cold = paired(body, env, base_env)
+            warm = []
+            for _ in range(args.repeat):
+                warm.append(paired(body, env, base_env))
+                if name == "table":  # the SciPy baseline right after each warm table: the ratio pair by pair
+                    scipy.append(run_child(SCIPY_TABLE, dict(base_env)))
+                    scipy[-1]["ratio"] = warm[-1]["wall"] / scipy[-1]["wall"]
         w = sorted(warm, key=lambda r: r["wall"])[len(warm) // 2]
+        w = dict(w, ratio=statistics.median(r["ratio"] for r in warm))
         results[name] = {"cold": cold, "warm": w}
         for tag, r, tgt in (("cold", cold, COLD_TARGETS[name]), ("warm", w, target)):
-            ratio = r["wall"] / L0
             tgt_s = f"<={tgt}" if tgt else "-"
-            emit(f"{label[:44]:44s} {tag:5s} {r['wall']:6.2f} {ratio:5.2f} {tgt_s:>7s} {r.get('import', 0):6.2f} "
+            emit(f"{label[:44]:44s} {tag:5s} {r['wall']:6.2f} {r['ratio']:5.2f} {tgt_s:>7s} {r.get('import', 0):6.2f} "
                  f"{r.get('trace', 0):6.2f} {r.get('lower', 0):6.2f} {r.get('compile', 0):7.2f} "
                  f"{r.get('load', 0):5.2f} {r.get('run', 0):6.2f}")
+    emit()
+    emit(f"L0 of the {len(PAIR_L0)} pairs: {min(PAIR_L0):.2f}-{max(PAIR_L0):.2f} s "
+         f"(median {statistics.median(PAIR_L0):.2f})")
     if "table" in args.tasks:
-        r = run_child(SCIPY_TABLE, dict(base_env))
-        jt = results["table"]["warm"]["wall"]
-        emit()
-        emit(f"one-off 301-zeta EI table: SciPy fsolve loop in a fresh process {r['wall']:.2f} s; jshape warm "
-             f"{jt:.2f} s = {jt / r['wall']:.2f}x the fsolve loop (target <= 2x), cold "
-             f"{results['table']['cold']['wall']:.2f} s; fsolve solved {r['ok']} of 301")
+        fs = statistics.median(r["wall"] for r in scipy)
+        emit(f"one-off 301-zeta EI table: SciPy fsolve loop in a fresh process {fs:.2f} s (median of "
+             f"{len(scipy)}); jshape warm {results['table']['warm']['wall']:.2f} s; pair by pair "
+             f"{statistics.median(r['ratio'] for r in scipy):.2f}x the fsolve loop (target <= 2x), cold "
+             f"{results['table']['cold']['wall']:.2f} s; fsolve solved {min(r['ok'] for r in scipy)} of 301")
     emit()
     emit(f"load average {os.getloadavg()[0]:.1f} at the end")
     if args.out:
         stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
         text = ["# Latency benchmark: first answers in fresh processes", "",
                 f"Generated by `python experiments/benchmarks/latency.py` on {stamp} ({platform.machine()}, "
-                f"{os.cpu_count()} cores). Wall times in seconds per fresh process; `xL0` = wall / L0; `target` = "
+                f"{os.cpu_count()} cores). Wall times in seconds per fresh process; `xL0` = wall / L0, pair by pair "
+                "(each child over an L0 run just before it; warm: the median of the pairs' ratios); `target` = "
                 "the issue-9 target in L0 (warm rows: warm cache; cold rows: empty cache). The split comes from "
                 "JAX's monitoring events inside the child (nested spans merged); `load` is the shipped kernels' "
                 "executables loaded from jshape's store (docs/decisions.md D78); `run` is the rest of the work "
