@@ -283,3 +283,23 @@ def test_kkt_multiplier_start_is_least_squares_like_numpy():
         got = np.asarray(ls(jnp.asarray(A), jnp.asarray(b)))
         assert got[1] == 0.0 and got[k - 2] == 0.0
         assert np.linalg.norm(got - ref) <= 1e-9 * np.linalg.norm(ref)
+
+
+def test_the_bound_is_proved_at_the_last_infeasible_probe():
+    """D83: a UM problem of the reliability campaign (seed 1, composed case 30) whose duration search ended with its
+    last infeasible probe unproved, leaving the certified bound at an earlier probe (gap 4.1e-3 before D83); the
+    search now proves it (gap within the search's relative width and the polish, ~2e-5). The answer is checked
+    independently: a UM shaper (amplitudes +-1 alternating, sum 1) meeting the band densely, no shorter than the
+    bound."""
+    omega, zeta, vtol, lo, hi = 2992.951906920373, 0.247002877664321, 0.047799562398984766, 0.8690510317269259, \
+        1.0768962288135995
+    p = Problem(None, (C.UnitSum(), C.Ordered(), C.UnityMagnitude(), C.Band(lo, hi, mode=0)), name="um-case")
+    res = solve_problem(p, omega, zeta, vtol)
+    assert bool(res.converged) and bool(res.certified)
+    A, t = np.asarray(res.amplitudes), np.asarray(res.times)
+    keep = A != 0
+    A, t = A[keep], t[keep]
+    assert np.allclose(np.abs(A), 1.0, atol=1e-9) and np.all(A[1:] * A[:-1] < 0) and abs(A.sum() - 1) <= 1e-9
+    assert max_band_v(A, t, omega / OMEGA, zeta, lo, hi, 4001) <= vtol * (1 + 1e-9)
+    assert float(res.duration_bound) <= float(res.duration) == pytest.approx(t.max(), abs=1e-15)
+    assert float(res.gap) <= 1e-4, float(res.gap)

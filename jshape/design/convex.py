@@ -58,6 +58,12 @@ from .certificates import Terms, _linprog, band_samples, family_minimum
 _TAU_TOL = 1e-9
 #: Relative width at which the duration bisection stops.
 _BISECT_TOL = 1e-7
+#: The duration search's last infeasible probe when unproved (D83): up to _SETTLE_ROUNDS more column exchanges at
+#: each of _SETTLE_STEPS durations, from the probe itself halfway down towards the best proved bound each step.
+_SETTLE_STEPS = 4
+_SETTLE_ROUNDS = 6
+#: How often the search resumes above the best proved bound when such a probe turns out feasible.
+_SETTLE_PASSES = 3
 #: Verification tolerances (shared with the named families' TOL).
 _RES_TOL = 1e-10
 _KKT_TOL = 1e-9
@@ -294,7 +300,11 @@ def min_duration_search(rule, zeros, curves, d_lo=0.0, d_hi=math.inf, *, start=0
     bracket [infeasible, feasible] shrinks by regula falsi on the LP value tau(D)
     (Illinois variant) where tau is negative on the feasible side and by
     bisection where it is flat (zero rows force tau = 0 there), until its width is
-    ``rel_tol`` relative.  Returns ``(feasible_solution, bound, bound_solution, lp)``;
+    ``rel_tol`` relative.  Where the last infeasible probe stays unproved, more
+    column exchange proves it or a duration halfway below it, and where it turns
+    out feasible the search resumes above the best proved bound (up to
+    ``_SETTLE_PASSES`` times; D83): this tightens the bound only, the feasible
+    solution returned is the first pass's.  Returns ``(feasible_solution, bound, bound_solution, lp)``;
     ``feasible_solution`` is None when no duration up to ``d_hi`` (or 64 T0) is
     feasible, and then ``bound`` says how far infeasibility is proved.
     """
@@ -338,27 +348,60 @@ def min_duration_search(rule, zeros, curves, d_lo=0.0, d_hi=math.inf, *, start=0
                 hi = sol
             else:
                 lo = sol
+
+    def settle():
+        """The last infeasible probe is unproved: more column exchange at it, then at durations halfway down
+        towards the best proved bound (D83).  Returns a feasible primal found on the way (the learned columns
+        made the probe feasible after all, so the search goes on above the best proved bound), or None."""
+        for D in lo.D - (lo.D - best["bound"]) * (1.0 - 0.5 ** np.arange(_SETTLE_STEPS)):
+            sol = lo if D == lo.D else lp.solve(D)
+            for _ in range(_SETTLE_ROUNDS):
+                if sol.tau <= _TAU_TOL:
+                    return sol
+                if lp.prove(sol) > 0:
+                    if D > best["bound"]:
+                        best["bound"], best["sol"] = D, sol
+                    return None
+                lp.learn(sol)
+                sol = lp.solve(D)
+        return None
+
     f_lo, f_hi, side = lo.tau, hi.tau, 0
-    while hi.D - lo.D > rel_tol * hi.D:
-        w = hi.D - lo.D
-        if f_hi < -_TAU_TOL and f_lo > 0:
-            D = lo.D + w * f_lo / (f_lo - f_hi)
-            D = min(max(D, lo.D + 0.02 * w), hi.D - 0.02 * w)
-        else:
-            D = lo.D + 0.5 * w
-        sol, ok = probe(D)
-        if ok:
-            hi, f_hi = sol, sol.tau
-            if side == 1:
-                f_lo *= 0.5
-            side = 1
-        else:
-            lo, f_lo = sol, sol.tau
-            if side == -1:
-                f_hi *= 0.5
-            side = -1
+    searched = None  # the primal of the first pass: settling tightens the bound only (D83)
+    for _ in range(_SETTLE_PASSES):
+        while hi.D - lo.D > rel_tol * hi.D:
+            w = hi.D - lo.D
+            if f_hi < -_TAU_TOL and f_lo > 0:
+                D = lo.D + w * f_lo / (f_lo - f_hi)
+                D = min(max(D, lo.D + 0.02 * w), hi.D - 0.02 * w)
+            else:
+                D = lo.D + 0.5 * w
+            sol, ok = probe(D)
+            if ok:
+                hi, f_hi = sol, sol.tau
+                if side == 1:
+                    f_lo *= 0.5
+                side = 1
+            else:
+                lo, f_lo = sol, sol.tau
+                if side == -1:
+                    f_hi *= 0.5
+                side = -1
+        searched = searched or hi
+        if best["bound"] >= lo.D:
+            break
+        shorter = settle()
+        if shorter is None:
+            break
+        hi, f_hi = shorter, shorter.tau
+        if best["sol"] is None:
+            break
+        # the unproved probe was feasible after all: search again above the best proved bound
+        lo, f_lo, side = best["sol"], best["sol"].tau, 0
+    hi = searched or hi
     say(f"duration LP: feasible at {hi.D:.8f} T0, proved infeasible below {best['bound']:.8f} T0 ({lp.n_lp} LPs)")
     return hi, best["bound"], best["sol"], lp
+
 
 
 # ============================================================================ step 2: support
