@@ -387,7 +387,7 @@ def min_duration_search(rule, zeros, curves, d_lo=0.0, d_hi=math.inf, *, start=0
                 if side == -1:
                     f_hi *= 0.5
                 side = -1
-        searched = searched or hi
+        searched = hi if searched is None else searched
         if best["bound"] >= lo.D:
             break
         shorter = settle()
@@ -398,10 +398,9 @@ def min_duration_search(rule, zeros, curves, d_lo=0.0, d_hi=math.inf, *, start=0
             break
         # the unproved probe was feasible after all: search again above the best proved bound
         lo, f_lo, side = best["sol"], best["sol"].tau, 0
-    hi = searched or hi
+    hi = hi if searched is None else searched
     say(f"duration LP: feasible at {hi.D:.8f} T0, proved infeasible below {best['bound']:.8f} T0 ({lp.n_lp} LPs)")
     return hi, best["bound"], best["sol"], lp
-
 
 
 # ============================================================================ step 2: support
