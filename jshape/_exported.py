@@ -212,8 +212,8 @@ def _kernel_of(key):
 def warm(pattern=None, progress=None):
     """Compile every shipped export whose key contains ``pattern`` (a string or several; all when None) into
     jshape's store of executables without running it (``jshape warmup``; docs/decisions.md D78), so that later
-    processes load them; returns ``{key: "stored" | "present" | "not stored" | "stale"}``.  Raises ``ValueError`` when there is
-    no store (``JSHAPE_NO_CACHE=1``, or a JAX cache directory of the user's own)."""
+    processes load them; returns ``{key: "stored" | "present" | "not stored" | "stale"}``.  Raises ``ValueError``
+    when there is no store (``JSHAPE_NO_CACHE=1``, or a JAX cache directory of the user's own)."""
     import time
 
     from . import _kernels, plants  # noqa: F401  (register their shape-keyed kernels)
@@ -231,12 +231,8 @@ def warm(pattern=None, progress=None):
         fn = load(key, *found) if found else None
         if not isinstance(fn, _executables.StoredExecutable):
             out[key] = "stale"  # no current export (or one calling LAPACK): it compiles when first used
-        else:
-            avals = []
-            for spec in manifest()[key]["inputs"]:
-                dtype, shape = re.fullmatch(r"(\w+)\[(.*)\]", spec).groups()
-                avals.append(jax.ShapeDtypeStruct(tuple(int(n) for n in shape.split(",") if n.strip()), dtype))
-            out[key] = fn.prepare(avals)
+        else:  # the export's own input shapes
+            out[key] = fn.prepare([jax.ShapeDtypeStruct(a.shape, a.dtype) for a in fn.exported.in_avals])
         if progress:
             progress(f"[{i + 1}/{len(keys)}] {key}: {out[key]} ({time.perf_counter() - t0:.2f} s)")
     return out
