@@ -44,11 +44,13 @@ slots k >= K (softmax logits -inf, so their duration and fraction are exactly
 transform or the constraints).  Start 0 of every count is the equal split kept
 frozen (an exact candidate: the thesis's M-CPRVPR when K = n), start 1 the
 equal split optimised, the others random logits.  The static options live in
-one frozen :class:`_Spec`; the family, the kind, the continuity flag and every
-bound are traced, so one compilation serves every count, kind, both families,
-the joint refinement (same batch shape: the starts not refined ride along
-frozen) and ``shortest_command``'s refinement (multisection with the scan's
-batch size).
+one frozen :class:`_Spec`; the kind, the continuity flag and every bound are
+traced, so one compilation serves every count, kind and
+``shortest_command``'s refinement (multisection with the scan's batch size).
+The family is static (D84): the individual family's kernel has no excursion
+projection (a third of the program), and ``family="joint"`` adds a second
+kernel for its joint refinement (same batch shape: the starts not refined ride
+along frozen), so its individual candidates are the individual family's own.
 
 Constraints (options; each evaluated exactly for the ranking)
 -------------------------------------------------------------
@@ -214,6 +216,7 @@ class _Spec:
     window: tuple
     n_grid: int = 8001
     deflection: bool = False  # max_deflection given: the surrogate carries the deflection term
+    joint: bool = False  # the joint refinement's kernel: excursions projected (False: eq. 2.34, no projection)
 
 
 _CONSTRAINTS = ("velocity", "acceleration", "monotone", "overshoot", "deflection", "velocity_jump")
@@ -249,15 +252,18 @@ class _Padded:
 def _command(d, f, x, mask, joint, cont, distance, omega, zeta):
     """The padded Segmented of durations ``d`` and fractions ``f`` [K_max] (0 in padding slots).
 
-    ``joint`` (traced bool): the excursions are the projection of the proposal ``x`` [2 K_max] onto
-    P(lam) = 0; otherwise of the eq. 2.34 excursions, which already satisfy it (the projection is then
-    the identity up to round-off and carries the same derivatives).  ``cont`` (traced bool, joint only):
-    continuous velocity -- every L2_k is held at L_k (v = 0 at both ends of every segment, so no jump
-    anywhere) and only the versines L3 are projected.
+    ``joint``: the excursions are the projection of the proposal ``x`` [2 K_max] onto P(lam) = 0; the
+    Python bool False: the eq. 2.34 excursions, which already satisfy it, with no projection in the
+    program (the individual family's kernel); a traced bool selects per row (the projection of the eq. 2.34
+    excursions is the identity up to round-off and carries the same derivatives).  ``cont`` (traced bool,
+    joint only): continuous velocity -- every L2_k is held at L_k (v = 0 at both ends of every segment, so
+    no jump anywhere) and only the versines L3 are projected.
     """
     tau_seg = jnp.sum(d)
     ds = jnp.where(mask, d, tau_seg)  # dummy duration of padding slots (zero distance, zero excursions)
     L2, L3 = _individual_excursions(distance, ds, f, omega, zeta)
+    if joint is False:  # padding slots: L_k = 0, so their eq. 2.34 excursions are 0
+        return Segmented(distance, ds, f, L2, L3)
     Kmax = d.shape[-1]
     m2 = jnp.concatenate([mask, mask], axis=-1)
     prop = jnp.where(joint, x, jnp.concatenate([L2, L3], axis=-1))
@@ -428,7 +434,7 @@ def _exact_scores(cmd, T, mask, tau, bd, distance, omega, zeta, vtol, weights, s
             "jumps": _jumps(cmd), "max_overshoot": jnp.maximum(over, 0.0)}
 
 
-def _run_fn(init, gain, masks, taus, distance, omega, zeta, vtol, bounds, weights, sh_amp, sh_time, lr, joint, cont,
+def _run_fn(init, gain, masks, taus, distance, omega, zeta, vtol, bounds, weights, sh_amp, sh_time, lr, cont,
          symmetric, spec):
     """Optimise and score N layouts in one flat vmap (rows = duration x count x start).
 
@@ -437,6 +443,8 @@ def _run_fn(init, gain, masks, taus, distance, omega, zeta, vtol, bounds, weight
     width, penalty and change over the last 10 % of steps, and the exact scores of the final layout.
     """
     import optax  # at trace time only: a call served by a shipped export never loads it (0.1 s of import)
+
+    joint = bool(spec.joint)  # static: the individual family's kernel has no projection (D84)
 
     s = jnp.linspace(1.0 / spec.n_band, 1.0, spec.n_band)
     lo_max = 0.999 * min(1.0, 1.0 - spec.window[0])
@@ -743,10 +751,9 @@ def _run_counts(taus, omega, zeta, vtol, kind, distance, cons, sh_amp, sh_time, 
     def call(init, gain, w, joint):
         flat = {k: _flat(v, B, C, S) for k, v in init.items()}
         args = (flat, _flat(gain, B, C, S), masks, tau_r, *scalars, bnd_r, np.asarray(w, np.float64), *sh,
-                np.asarray(float(lr)), np.asarray(bool(joint)), np.asarray(bool(joint and cont)),
-                np.asarray(kind == "symmetric"))
-        out = map_rows(_run, n_devices, args, (True,) * 4 + (False,) * 4 + (True,) + (False,) * 7, lanes=_LANES,
-                       spec=spec)
+                np.asarray(float(lr)), np.asarray(bool(joint and cont)), np.asarray(kind == "symmetric"))
+        out = map_rows(_run, n_devices, args, (True,) * 4 + (False,) * 4 + (True,) + (False,) * 6, lanes=_LANES,
+                       spec=dataclasses.replace(spec, joint=bool(joint)))
         out = jax.tree.map(lambda a: np.asarray(a).reshape((B, C, S) + a.shape[1:]), out)
         out["score"] = out["insensitivities"][..., KINDS.index(kind)]
         out["family"] = np.full((B, C, S), "joint" if joint else "individual", dtype=object)
