@@ -350,7 +350,9 @@ class ShapeKeyed:
     def __call__(self, *args, **static):
         leaves, tree = jax.tree_util.tree_flatten(args)
         if any(isinstance(x, jax.core.Tracer) for x in leaves) or not _xla.trace_state_clean():
-            return self.jitted(*args, **static)  # tracers, or constants inside an outer trace: plain, nestable
+            # tracers, or constants inside an outer trace: plain and nestable, or with the options where an eager
+            # jacfwd / vmap compiles the call at top level anyway (D84)
+            return (self.top if _xla.options_allowed() else self.jitted)(*args, **static)
         key = self._key(leaves, tree, static)
         if RECORDING is not None:
             RECORDING.setdefault(key, (self, tree, [np.asarray(x) for x in leaves], static))

@@ -12,8 +12,11 @@ The options go only where they are allowed and measured:
 
 * JAX accepts ``compiler_options`` on a top-level ``jax.jit`` only (a nested one raises), so the kernels that
   carry them (the shipped exports, :class:`jshape._exported.ShapeKeyed`, the family kernels) also have a plain
-  jit and use it whenever :func:`trace_state_clean` is False -- under a user's ``jit`` / ``grad`` / ``vmap`` the
-  same function is inlined into the caller's program, which the caller compiles with its own options.
+  jit and use it whenever :func:`trace_state_clean` is False -- under a user's ``jit`` / ``grad`` the same
+  function is inlined into the caller's program, which the caller compiles with its own options.  Under an
+  eager ``jacfwd`` / ``jvp`` / ``vmap`` only (:func:`options_allowed`) the traced calls keep the options: each
+  such call is still compiled at top level (``jacfwd`` through ``design.solve``: the kernel's compile 5.9 ->
+  1.7 s, D84).
 * Only for the jaxlib versions it was measured on (:data:`MEASURED_JAXLIB`): upstream XLA is retiring the legacy
   emitters (openxla/xla#48001), and an unknown option is an error at compile time, so any other version compiles
   with XLA's defaults -- slower to compile, never broken.
@@ -53,6 +56,35 @@ FAST_COMPILE = {"xla_backend_optimization_level": 0, **LEGACY_EMITTERS}
 def trace_state_clean():
     """True when no JAX trace (jit, grad, vmap, ...) is active, i.e. a ``jax.jit`` called now is top level."""
     return True if _clean is None else _clean()
+
+
+try:  # the active trace and the two eager transforms (private; without them only trace_state_clean is used)
+    from jax._src.core import trace_ctx as _trace_ctx
+    from jax._src.interpreters.ad import JVPTrace as _JVPTrace
+    from jax._src.interpreters.batching import BatchTrace as _BatchTrace
+    from jax._src.core import EvalTrace as _EvalTrace
+    _EAGER = (_JVPTrace, _BatchTrace)
+except ImportError:  # pragma: no cover
+    _trace_ctx = None
+
+
+def options_allowed():
+    """True when a ``jax.jit`` with compiler options may be called now: no trace is active, or only forward-mode
+    ``jvp`` / ``jacfwd`` and ``vmap`` over an eager evaluation (D84).
+
+    Those two transforms apply each primitive at once -- a jit is transformed into a new jit (its options
+    carried along) and dispatched at top level -- and leave no jaxpr behind.  Any other trace in the chain
+    (``jit``, ``grad`` / ``vjp`` / ``linearize``, ``scan`` and ``while`` bodies, ``checkpoint``, ...) stages the jit
+    into a program (or a linear function a user may ``jit`` later), where JAX rejects compiler options.
+    """
+    if trace_state_clean():
+        return True
+    if _clean is None or _trace_ctx is None:
+        return False
+    t = _trace_ctx.trace
+    while isinstance(t, _EAGER):
+        t = getattr(t, "parent_trace", None)
+    return type(t) is _EvalTrace
 
 
 def jit(fun, options=None, **jit_kwargs):

@@ -333,9 +333,9 @@ def _solve_lanes(spec, omega, zeta, vtol, steps, X0, V0, it0, nv0):
     return jax.vmap(one)(omega, zeta, vtol, steps, X0, V0, it0, nv0)
 
 
-#: The shared kernel compiled at XLA optimisation level 0 for top-level calls (its cost is the while loops, not
-#: the arithmetic: compiles ~30-40 % faster, runs as fast; D11) and plainly for calls under jit / grad (a nested
-#: jit may not carry compiler options).
+#: The shared kernel compiled at XLA optimisation level 0 for top-level calls and calls under an eager jacfwd /
+#: vmap (its cost is the while loops, not the arithmetic: compiles ~30-40 % faster, runs as fast; D11, D84) and
+#: plainly for calls under jit / grad (a nested jit may not carry compiler options).
 _solve_kernel = jax.jit(_solve_lanes, compiler_options=FAST_COMPILE)
 _solve_kernel_traced = jax.jit(_solve_lanes)
 
@@ -479,7 +479,8 @@ def _run(fam, omega, zeta, vtol, steps, X0, V0, it0, nv0, n_devices=1):
     """
     traced = not _xla.trace_state_clean() or any(_v.is_traced(a) for a in (omega, zeta, vtol, X0, V0))
     xp = jnp if traced else np
-    kernel = _solve_kernel_traced
+    # under an eager jacfwd / vmap the options are allowed (each call compiles at top level; D84)
+    kernel = _solve_kernel if _xla.options_allowed() else _solve_kernel_traced
     n = int(np.shape(omega)[0])
     per = _CHUNK * (1 if traced else n_devices)
     m = -(-n // per) * per
