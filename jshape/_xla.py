@@ -15,8 +15,8 @@ The options go only where they are allowed and measured:
   jit and use it whenever :func:`trace_state_clean` is False -- under a user's ``jit`` / ``grad`` the same
   function is inlined into the caller's program, which the caller compiles with its own options.  Under an
   eager ``jacfwd`` / ``jvp`` / ``vmap`` only (:func:`options_allowed`) the traced calls keep the options: each
-  such call is still compiled at top level (``jacfwd`` through ``design.solve``: the kernel's compile 5.9 ->
-  1.7 s, D84).
+  such call is still compiled at top level (``jacfwd`` through ``design.solve`` in a fresh process with an
+  empty cache: 10.75 -> 6.60 s, D84).
 * Only for the jaxlib versions it was measured on (:data:`MEASURED_JAXLIB`): upstream XLA is retiring the legacy
   emitters (openxla/xla#48001), and an unknown option is an error at compile time, so any other version compiles
   with XLA's defaults -- slower to compile, never broken.
