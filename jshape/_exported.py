@@ -254,8 +254,10 @@ def write(name, fn, args, sources):
 
 # ----------------------------------------------------------------------------- one program per request
 @functools.lru_cache(maxsize=64)
-def _request_jit(body, key):
-    return jax.jit(lambda *args: body(key, *args))
+def _request_jit(body, key, top=False):
+    """The request's jit: with jshape's compiler options where they are allowed (``top``: no trace, or an eager
+    ``jacfwd`` / ``vmap`` only, :func:`jshape._xla.options_allowed`; D84), plain (nestable) otherwise."""
+    return _xla.jit(lambda *args: body(key, *args)) if top else jax.jit(lambda *args: body(key, *args))
 
 
 def jit_per_request(body, key, *args):
@@ -267,7 +269,7 @@ def jit_per_request(body, key, *args):
     one runs ``body`` as it is (op by op, same numbers).
     """
     try:
-        fn = _request_jit(body, key)
+        fn = _request_jit(body, key, _xla.options_allowed())
     except TypeError:
         return body(key, *args)
     return fn(*args)
