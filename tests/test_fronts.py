@@ -313,6 +313,69 @@ def test_front_value_is_differentiable_under_jit_and_grad():
     assert abs(float(gv)) > 1.0 and abs(float(gz)) > 0.1 and abs(fd) > 0.1
 
 
+def _numpy_contiguous(a, t, zeta, vtol):
+    """Contiguous band width around r = 1 of a fixed shaper (times in T_d) at (zeta, vtol) in the front's window
+    r = [0, 2] (an edge beyond it is cut there): grid, then bisection (NumPy, eq. 2.6 by conftest.numpy_vibration)."""
+    omega = 2 * np.pi / np.sqrt(1 - zeta**2)
+    V = lambda r: numpy_vibration(a, t, r * omega, zeta) - vtol  # noqa: E731
+    edges = []
+    for grid in (np.linspace(1.0, 0.0, 4001), np.linspace(1.0, 2.0, 4001)):
+        k = next((i for i in range(1, grid.size) if V(grid[i]) > 0), None)
+        if k is None:
+            edges.append(grid[-1])
+            continue
+        lo, hi = grid[k - 1], grid[k]
+        for _ in range(80):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if V(mid) <= 0 else (lo, mid)
+        edges.append(0.5 * (lo + hi))
+    return edges[1] - edges[0]
+
+
+def _front_value(v, z, kind):
+    return F.pareto_front("positive", [1.0], v, zeta=z, kind=kind).insensitivity[0]
+
+
+def test_front_gradient_through_the_envelope_is_finite_and_right():
+    """D85. Contiguous kind (the envelope theorem, shaper held fixed in T_d): jax.grad in (vtol, zeta) equals
+    central differences of a NumPy band width of the front's own shaper -- before, the unused KKT branch's
+    singular placeholder system made the zeta gradient NaN."""
+    import jax
+
+    value = _front_value
+    front = F.pareto_front("positive", [1.0], 0.05, zeta=0.05, kind="contiguous")
+    a, t = np.asarray(front.shapers.amplitudes)[0], np.asarray(front.shapers.times)[0]
+    assert float(front.insensitivity[0]) == pytest.approx(_numpy_contiguous(a, t, 0.05, 0.05), abs=1e-9)
+    gv, gz = jax.grad(lambda v, z: value(v, z, "contiguous"), argnums=(0, 1))(0.05, 0.05)
+    h = 1e-6
+    fv = (_numpy_contiguous(a, t, 0.05, 0.05 + h) - _numpy_contiguous(a, t, 0.05, 0.05 - h)) / (2 * h)
+    fz = (_numpy_contiguous(a, t, 0.05 + h, 0.05) - _numpy_contiguous(a, t, 0.05 - h, 0.05)) / (2 * h)
+    np.testing.assert_allclose([float(gv), float(gz)], [fv, fz], rtol=1e-5)
+    assert abs(fz) > 0.1
+
+
+def test_front_derivative_at_the_degenerate_undamped_point(monkeypatch):
+    """D85. Symmetric kind at zeta = 0 (the default): the optimum's sensitivity curve is mirror-symmetric about
+    r = 1, both band-end touches are active and dependent and the full KKT system is singular; the derivative
+    comes from the active set that keeps binding for zeta > 0 and equals differences of concrete fronts (central
+    in vtol, one-sided in zeta >= 0) under grad and jacfwd -- before: NaN, or with other XLA emitters a wrong
+    finite zeta slope (0.65 against 0.553).  With the singular system forced back, both modes give NaN, never a
+    number from a singular LU."""
+    import jax
+
+    h = 1e-6
+    sym = lambda v, z: _front_value(v, z, "symmetric")  # noqa: E731
+    f0 = float(sym(0.05, 0.0))
+    fd = [(float(sym(0.05 + h, 0.0)) - float(sym(0.05 - h, 0.0))) / (2 * h), (float(sym(0.05, h)) - f0) / h]
+    for grad in (jax.grad, jax.jacfwd):
+        np.testing.assert_allclose([float(g) for g in grad(sym, argnums=(0, 1))(0.05, 0.0)], fd, rtol=1e-5,
+                                   err_msg=grad.__name__)
+    assert fd[0] > 1.0 and fd[1] > 0.1
+    monkeypatch.setattr(F, "_right_sided_touches", lambda k, *args: list(k["touches"]))
+    for grad in (jax.grad, jax.jacfwd):
+        assert np.all(np.isnan([float(g) for g in grad(sym, argnums=(0, 1))(0.05, 0.0)])), grad.__name__
+
+
 def test_a_front_point_without_a_gradient_search_never_imports_optax():
     """D75: optax (0.1 s of import) is loaded by the gradient search only; a one-point positive front, which its
     LP/KKT point settles, leaves it unimported (fresh process)."""

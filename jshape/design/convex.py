@@ -1296,6 +1296,11 @@ def _host(problem, N, T, zeta, ratio, vtol):
             np.asarray(out.iterations, dtype=np.int64))
 
 
+#: An implicit derivative's KKT Jacobian J counts as singular (NaN derivative) when the solve of J x = J 1 misses
+#: x = 1 by more than this (an error of ~cond(J) 1e-16: condition numbers up to ~1e9 pass).
+_TANGENT_TOL = 1e-7
+
+
 def traced_solve(problem, blocks, omega, ctx):
     """The convex path under jit / vmap / grad: the host search through ``jax.pure_callback``, the solution's
     derivatives from the implicit-function theorem on its KKT system (custom_root).  Results are padded to
@@ -1334,13 +1339,20 @@ def traced_solve(problem, blocks, omega, ctx):
         note="traced convex solve (host search via pure_callback; implicit derivatives of the KKT system)")
 
 
-def implicit_solution(km, y, data, ctx):
+def implicit_solution(km, y, data, ctx, valid=None):
     """Attach the implicit-function derivative of the KKT system to a solved KKT vector ``y`` (custom_root).
 
     The host loop already polished ``y`` to a root of :func:`kkt_residual`; its
     derivative with respect to the context (damping ratios, frequency ratios,
     vtol) is -J^{-1} dF/dctx with J the KKT Jacobian at the root (inactive slots
-    have identity rows, so J is nonsingular at a verified point).
+    have identity rows, so J is nonsingular at a verified, non-degenerate point).
+
+    Where J is singular -- a degenerate KKT point, e.g. a symmetric front point at zeta = 0, whose sensitivity
+    curve is mirror-symmetric about r = 1 so that its two band-end touches are dependent (D85) -- the
+    implicit function theorem does not apply: the derivative is NaN (J fails to solve a probe system with a
+    known solution to :data:`_TANGENT_TOL`), never the round-off of a singular LU.  ``valid`` (traced bool,
+    optional): False marks a placeholder system whose solution the caller discards (``jnp.where``); it is
+    solved as the identity, so its derivative is finite and does not turn the caller's into NaN.
     """
     y = jax.lax.stop_gradient(y)
 
@@ -1349,6 +1361,13 @@ def implicit_solution(km, y, data, ctx):
 
     def tangent_solve(g, rhs):
         J = jax.jacfwd(g)(jnp.zeros_like(rhs))
-        return jnp.linalg.solve(J, rhs)
+        eye = jnp.eye(J.shape[0], dtype=J.dtype)
+        if valid is not None:
+            J = jnp.where(valid, J, eye)
+        # singular J: a probe with a known solution (J 1 = b) comes back wrong; decided from J alone, so the
+        # solve stays linear in rhs (reverse mode transposes it)
+        probe = jnp.linalg.solve(J, J @ jnp.ones(J.shape[0], J.dtype))
+        bad = ~(jnp.max(jnp.abs(probe - 1.0)) <= _TANGENT_TOL)
+        return jnp.linalg.solve(jnp.where(bad, eye, J), rhs) * jnp.where(bad, jnp.nan, 1.0)
 
     return jax.lax.custom_root(lambda v: kkt_residual(km, v, data, ctx), y, solve, tangent_solve)

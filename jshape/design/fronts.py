@@ -913,7 +913,8 @@ def _traced_front(family, d, vtol, kind, zeta, kwargs):
             data = template
             if kind == "symmetric" and k is not None and k["prox"] == 0.0 and len(cand["amps"]) <= NK \
                     and len(k["touches"]) <= TK:
-                data, y0 = X._pack(cand["times"] * c, cand["amps"], k["touches"], k["ps"], NK, TK, Z,
+                touches = _right_sided_touches(k, cand, z, v, c, blocks, NK, TK, Z)
+                data, y0 = X._pack(cand["times"] * c, cand["amps"], touches, k["ps"], NK, TK, Z,
                                    width=(k["D"] * c, k["h"]))
                 y, res, _ = X._kkt_newton(X.kernel_model(None, blocks(z, v)), y0, data, ctx)
                 if float(res) <= 1e-9:
@@ -947,13 +948,55 @@ def _traced_front(family, d, vtol, kind, zeta, kwargs):
         out = K.all_kinds_value(Shaper(aa, tt), omega, zeta, vtol, _spec("contiguous"))
         envelope = out[kind]
         dat = dataclasses.replace(dat, D=D * c)  # the pinned duration in T0 units moves with zeta
-        yi = X.implicit_solution(km, y, dat, ctx)
+        yi = X.implicit_solution(km, y, dat, ctx, valid=ok)  # rows without a KKT point: the envelope (D85)
         h = X._split(yi, NK, TK, km.n_zero)[3][0]
         return jnp.where(ok, 2.0 * h, envelope), jnp.stack([out["lo"], out["hi"]])
 
     ins, edges = jax.vmap(one)(a, t, ys, has, data, jnp.asarray(d))
     return Front(family, kind, jnp.asarray(d), ins, edges, Shaper(a, t), n, bound, jnp.isfinite(bound), residual,
                  conv, iters, vtol, zeta, ())
+
+
+#: The damping step of :func:`_right_sided_touches`'s one-sided slopes.
+_ZETA_STEP = 1e-6
+
+
+def _right_sided_touches(k, cand, z, v, c, blocks, NK, TK, Z):
+    """The active touches whose KKT system carries the front point's derivative (D85).
+
+    At zeta = 0 a symmetric front point's sensitivity curve is mirror-symmetric about r = 1: both band-end touches
+    are active and their KKT rows dependent, so the system is singular and has no implicit derivative.  For
+    zeta > 0 the symmetry breaks and the end that keeps binding sets the width -- h(zeta) is the smaller of the
+    widths with either end alone -- so the one-sided derivative is that of the active set without the other end.
+    Each reduced set is polished at zeta = 0 (the same point: the dropped touch's multiplier moves to its mirror)
+    and at zeta = ``_ZETA_STEP``; the set with the smaller slope is returned.  Elsewhere, or where neither reduced
+    set polishes, the touches as they are (a singular system then gives a NaN derivative, never a wrong one).
+    """
+    from . import convex as X
+    from .solver import make_context
+
+    touches = list(k["touches"])
+    ends = [float(t[3]) if len(t) > 3 else 0.0 for t in touches]
+    if z != 0.0 or -1.0 not in ends or 1.0 not in ends:
+        return touches
+    best, slope = touches, np.inf
+    ce = 1.0 / np.sqrt(1.0 - _ZETA_STEP**2)
+    for drop in (-1.0, 1.0):
+        sub = [t for t, e in zip(touches, ends) if e != drop]
+        data, y0 = X._pack(cand["times"] * c, cand["amps"], sub, k["ps"], NK, TK, Z, width=(k["D"] * c, k["h"]))
+        ctx0 = jax.tree_util.tree_map(np.asarray, make_context(z, v))
+        y, res, _ = X._kkt_newton(X.kernel_model(None, blocks(z, v)), y0, data, ctx0)
+        if not float(res) <= 1e-9:
+            continue
+        step = dataclasses.replace(data, D=np.asarray(k["D"] * ce))
+        ctx1 = jax.tree_util.tree_map(np.asarray, make_context(_ZETA_STEP, v))
+        y1, res1, _ = X._kkt_newton(X.kernel_model(None, blocks(_ZETA_STEP, v)), np.asarray(y), step, ctx1)
+        if not float(res1) <= 1e-9:
+            continue
+        h0, h1 = (float(X._split(np.asarray(q), NK, TK, Z)[3][0]) for q in (y, y1))
+        if (h1 - h0) / _ZETA_STEP < slope:
+            best, slope = sub, (h1 - h0) / _ZETA_STEP
+    return best
 
 
 def _residuals(family, amps, times, n_imp, edges, ins, zeta, vtol):
