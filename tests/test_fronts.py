@@ -376,6 +376,21 @@ def test_front_derivative_at_the_degenerate_undamped_point(monkeypatch):
         assert np.all(np.isnan([float(g) for g in grad(sym, argnums=(0, 1))(0.05, 0.0)])), grad.__name__
 
 
+def test_front_derivative_at_an_undamped_point_with_mirror_touch_pairs():
+    """D85. The UM front at D = 1.5 T_d, zeta = 0: four active touches (both band ends and a mirror pair inside).
+    Dropping the end with the smaller zeta slope blindly gave a wrong derivative in both parameters (0.508, 3.420
+    against 0.865, 4.656); only an active set whose roots keep the dropped end within vtol when zeta or vtol move
+    is used.  grad equals differences of concrete fronts (one-sided in zeta, central in vtol)."""
+    import jax
+
+    h = 1e-6
+    um = lambda z, v: F.pareto_front("um", [1.5], v, zeta=z).insensitivity[0]  # noqa: E731
+    f0 = float(um(0.0, 0.05))
+    fd = [(float(um(h, 0.05)) - f0) / h, (float(um(0.0, 0.05 + h)) - float(um(0.0, 0.05 - h))) / (2 * h)]
+    np.testing.assert_allclose([float(g) for g in jax.grad(um, argnums=(0, 1))(0.0, 0.05)], fd, rtol=1e-5)
+    assert fd[0] > 0.5 and fd[1] > 4.0
+
+
 def test_a_front_point_without_a_gradient_search_never_imports_optax():
     """D75: optax (0.1 s of import) is loaded by the gradient search only; a one-point positive front, which its
     LP/KKT point settles, leaves it unimported (fresh process)."""

@@ -957,8 +957,9 @@ def _traced_front(family, d, vtol, kind, zeta, kwargs):
                  conv, iters, vtol, zeta, ())
 
 
-#: The damping step of :func:`_right_sided_touches`'s one-sided slopes.
+#: The damping and tolerance steps of :func:`_right_sided_touches`'s checks and one-sided slopes.
 _ZETA_STEP = 1e-6
+_VTOL_STEP = 1e-6
 
 
 def _right_sided_touches(k, cand, z, v, c, blocks, NK, TK, Z):
@@ -967,33 +968,49 @@ def _right_sided_touches(k, cand, z, v, c, blocks, NK, TK, Z):
     At zeta = 0 a symmetric front point's sensitivity curve is mirror-symmetric about r = 1: both band-end touches
     are active and their KKT rows dependent, so the system is singular and has no implicit derivative.  For
     zeta > 0 the symmetry breaks and the end that keeps binding sets the width -- h(zeta) is the smaller of the
-    widths with either end alone -- so the one-sided derivative is that of the active set without the other end.
-    Each reduced set is polished at zeta = 0 (the same point: the dropped touch's multiplier moves to its mirror)
-    and at zeta = ``_ZETA_STEP``; the set with the smaller slope is returned.  Elsewhere, or where neither reduced
-    set polishes, the touches as they are (a singular system then gives a NaN derivative, never a wrong one).
+    widths with either end alone -- so the one-sided derivative is that of the active set without the other end,
+    *if* that set describes the optimum nearby: its roots at zeta = ``_ZETA_STEP`` and at vtol -+ ``_VTOL_STEP``
+    (Newton from the point itself, where the dropped touch's multiplier moves to its mirror) must keep the dropped
+    end within the tolerance (V <= vtol there, NumPy).  Of the sets that pass, the one with the smaller zeta slope
+    is returned; elsewhere, or where none passes (e.g. mirror pairs of interior touches as well, where dropping an
+    end lets the vtol direction break the symmetry), the touches as they are -- a singular system then gives a
+    NaN derivative, never a wrong one.
     """
     from . import convex as X
+    from .certificates import _poles_np
     from .solver import make_context
 
     touches = list(k["touches"])
     ends = [float(t[3]) if len(t) > 3 else 0.0 for t in touches]
     if z != 0.0 or -1.0 not in ends or 1.0 not in ends:
         return touches
+
+    def root(data, y0, zz, vv):
+        cz = 1.0 / np.sqrt(1.0 - zz**2)
+        data = dataclasses.replace(data, D=np.asarray(k["D"] * cz))
+        ctx = jax.tree_util.tree_map(np.asarray, make_context(zz, vv))
+        y, res, _ = X._kkt_newton(X.kernel_model(None, blocks(zz, vv)), np.asarray(y0), data, ctx)
+        return (np.asarray(y), cz) if float(res) <= 1e-9 else (None, cz)
+
+    def end_ok(y, cz, zz, vv, drop):  # V at the dropped band end within the tolerance (the shaper in T_d units)
+        a, s_, _, h = X._split(y, NK, TK, Z)[:4]
+        lam = _poles_np(np.asarray([1.0 + drop * float(h[0])]), zz)
+        t = s_ / cz
+        V = np.abs(np.exp(np.multiply.outer(lam, t)) @ a) * np.exp(-lam.real * t.max())
+        return float(V[0]) <= vv * (1.0 + 1e-9)
+
     best, slope = touches, np.inf
-    ce = 1.0 / np.sqrt(1.0 - _ZETA_STEP**2)
     for drop in (-1.0, 1.0):
         sub = [t for t, e in zip(touches, ends) if e != drop]
         data, y0 = X._pack(cand["times"] * c, cand["amps"], sub, k["ps"], NK, TK, Z, width=(k["D"] * c, k["h"]))
-        ctx0 = jax.tree_util.tree_map(np.asarray, make_context(z, v))
-        y, res, _ = X._kkt_newton(X.kernel_model(None, blocks(z, v)), y0, data, ctx0)
-        if not float(res) <= 1e-9:
+        y, _ = root(data, y0, z, v)
+        if y is None:
             continue
-        step = dataclasses.replace(data, D=np.asarray(k["D"] * ce))
-        ctx1 = jax.tree_util.tree_map(np.asarray, make_context(_ZETA_STEP, v))
-        y1, res1, _ = X._kkt_newton(X.kernel_model(None, blocks(_ZETA_STEP, v)), np.asarray(y), step, ctx1)
-        if not float(res1) <= 1e-9:
+        checks = [(zz, vv, *root(data, y, zz, vv)) for zz, vv in
+                  ((_ZETA_STEP, v), (z, v - _VTOL_STEP), (z, v + _VTOL_STEP))]
+        if any(yy is None or not end_ok(yy, cz, zz, vv, drop) for zz, vv, yy, cz in checks):
             continue
-        h0, h1 = (float(X._split(np.asarray(q), NK, TK, Z)[3][0]) for q in (y, y1))
+        h0, h1 = (float(X._split(q, NK, TK, Z)[3][0]) for q in (y, checks[0][2]))
         if (h1 - h0) / _ZETA_STEP < slope:
             best, slope = sub, (h1 - h0) / _ZETA_STEP
     return best
