@@ -192,6 +192,17 @@ def test_public_solve_is_differentiable_zv_closed_form():
     assert np.max(np.abs(g)) > 0.1
 
 
+def test_public_solve_is_differentiable_in_omega_alone():
+    """jax.jacfwd of design.solve in omega only (zeta, vtol constant): the constraint set lives in normalised
+    frequency, so every time scales as 1/omega and d(times)/domega = -times/omega exactly.  Before, a traced omega
+    with a concrete residual made solve() convert the traced times to NumPy (TracerArrayConversionError)."""
+    w0 = 4.789
+    times = np.asarray(solve("zv", w0, 0.004, 0.05).times)
+    g = np.asarray(jax.jacfwd(lambda w: solve("zv", w, 0.004, 0.05).times)(w0))
+    np.testing.assert_allclose(g, -times / w0, rtol=1e-10, atol=1e-14)
+    assert abs(g[-1]) > 0.1
+
+
 def test_implicit_gradient_negative_shaper_matches_finite_differences():
     """IFT step (custom_root) at a solved um-zvd root vs central differences of solved roots (one batch)."""
     p = FAMILIES["um-zvd"].problem

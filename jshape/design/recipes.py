@@ -1008,7 +1008,7 @@ def solve(name, omega, zeta=0.0, vtol=0.05, *, steps=None, on_fail="raise", max_
     ``jax.jacfwd(lambda z: solve("ei", 1.0, z).times)(0.1)``.
     """
     res = solve_batch(name, omega, zeta, vtol, steps=steps, on_fail=on_fail, max_duration=max_duration, _raw=True)
-    if _v.is_traced(res.residual):
+    if _v.is_traced(res):  # any leaf: with only omega traced the residual is concrete but the times are not
         return jax.tree_util.tree_map(lambda a: a[0], res)
     return _as_jax(jax.tree_util.tree_map(lambda a: np.asarray(a)[0], res))
 
