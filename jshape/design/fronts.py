@@ -977,7 +977,6 @@ def _right_sided_touches(k, cand, z, v, c, blocks, NK, TK, Z):
     NaN derivative, never a wrong one.
     """
     from . import convex as X
-    from .certificates import _poles_np
     from .solver import make_context
 
     touches = list(k["touches"])
@@ -994,10 +993,7 @@ def _right_sided_touches(k, cand, z, v, c, blocks, NK, TK, Z):
 
     def end_ok(y, cz, zz, vv, drop):  # V at the dropped band end within the tolerance (the shaper in T_d units)
         a, s_, _, h = X._split(y, NK, TK, Z)[:4]
-        lam = _poles_np(np.asarray([1.0 + drop * float(h[0])]), zz)
-        t = s_ / cz
-        V = np.abs(np.exp(np.multiply.outer(lam, t)) @ a) * np.exp(-lam.real * t.max())
-        return float(V[0]) <= vv * (1.0 + 1e-9)
+        return float(_vibration_np(a, s_ / cz, np.asarray([1.0 + drop * float(h[0])]), zz)[0]) <= vv * (1.0 + 1e-9)
 
     best, slope = touches, np.inf
     for drop in (-1.0, 1.0):
@@ -1016,6 +1012,12 @@ def _right_sided_touches(k, cand, z, v, c, blocks, NK, TK, Z):
     return best
 
 
+def _vibration_np(a, t, r, zeta):
+    """V(r) of the shaper (a, t), times in T_d units, at frequency ratios ``r`` (eq. 2.6, NumPy)."""
+    lam = _poles_np(r, zeta)
+    return np.abs(np.exp(np.multiply.outer(lam, t)) @ a) * np.exp(-lam.real * t.max())
+
+
 def _residuals(family, amps, times, n_imp, edges, ins, zeta, vtol):
     """Independent re-check of each front point: (V - vtol)+ on its band, and the amplitude rule."""
     out = np.zeros(len(ins))
@@ -1026,8 +1028,7 @@ def _residuals(family, amps, times, n_imp, edges, ins, zeta, vtol):
             r = np.array([1.0])
         else:
             r = np.linspace(lo, hi, 2001)[1:-1]
-        lam = _poles_np(r, zeta)
-        v = np.abs(np.exp(np.multiply.outer(lam, t)) @ a) * np.exp(-lam.real * t.max())
+        v = _vibration_np(a, t, r, zeta)
         bad = max(0.0, float(v.max()) - vtol * (1 + _HUMP_TOL)) if ins[i] > 0 else 0.0
         s = np.cumsum(a[np.argsort(t, kind="stable")])
         rule = abs(s[-1] - 1.0)
