@@ -257,7 +257,7 @@ def write(name, fn, args, sources):
 def _request_jit(body, key, top=False):
     """The request's jit: with jshape's compiler options where they are allowed (``top``: no trace, or an eager
     ``jacfwd`` / ``vmap`` only, :func:`jshape._xla.options_allowed`; D84), plain (nestable) otherwise."""
-    return _xla.jit(lambda *args: body(key, *args)) if top else jax.jit(lambda *args: body(key, *args))
+    return _xla.jit(lambda *args: body(key, *args), None if top else {})
 
 
 def jit_per_request(body, key, *args):
