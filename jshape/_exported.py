@@ -275,6 +275,21 @@ def jit_per_request(body, key, *args):
     return fn(*args)
 
 
+def host_search(host, result_shapes, *args):
+    """``jax.pure_callback(host, result_shapes, *args, vmap_method="sequential")`` whose ``host`` runs jshape's
+    kernels exactly as a top-level call does (docs/decisions.md D87).
+
+    JAX runs a callback under ``jax.default_device`` of the device that called it, and the default device is
+    part of every ``jax.jit`` cache key: each jitted kernel the host search calls would be traced, lowered and
+    compiled (or fetched from the persistent cache) again, though a concrete call had just compiled the very
+    same program.  ``host`` runs with the default device unset again, as at top level."""
+    def run(*a):
+        with jax.default_device(None):
+            return host(*a)
+
+    return jax.pure_callback(run, result_shapes, *args, vmap_method="sequential")
+
+
 # ----------------------------------------------------------------------------- shape-keyed kernels
 #: Set to a dict by the build script: every concrete call of a :class:`ShapeKeyed` kernel records its key there.
 RECORDING = None

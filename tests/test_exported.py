@@ -249,3 +249,36 @@ def test_a_301_zeta_table_goes_through_the_wide_corrector_and_matches_the_closed
                                rtol=0, atol=1e-12)
     np.testing.assert_allclose(np.asarray(res.times)[:, 1], np.pi / np.sqrt(1.0 - z**2), rtol=1e-12)
     assert bool(np.all(np.asarray(res.converged)))
+
+
+def test_a_host_search_runs_the_programs_a_top_level_call_compiled():
+    """D87. Inside ``jax.pure_callback`` JAX sets the calling device as the default device, which is part of every
+    jit's cache key: a kernel the host search calls was traced and compiled again although a top-level call had
+    just compiled it.  :func:`jshape._exported.host_search` runs the host with the default device unset again:
+    no new trace, no new compile, the same value.  With a plain ``jax.pure_callback`` the same check fails
+    (the kernel is traced again)."""
+    import jax.numpy as jnp
+
+    @jax.jit
+    def kernel(x):
+        return jnp.sin(x) * jnp.exp(x)
+
+    seen = []
+
+    def listen(event, _duration, **kw):
+        if event.endswith("jaxpr_trace_duration"):
+            seen.append(kw.get("fun_name"))
+
+    def host(x):
+        return np.asarray(kernel(jnp.asarray(float(x))), np.float64)
+
+    shape = jax.ShapeDtypeStruct((), jnp.float64)
+    top = float(kernel(jnp.asarray(0.3)))
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        got = jax.jit(lambda x: _exported.host_search(host, shape, x))(0.3)
+        assert float(got) == top and "kernel" not in seen, seen
+        jax.jit(lambda x: jax.pure_callback(host, shape, x))(0.3).block_until_ready()
+        assert "kernel" in seen  # the check itself detects the retrace
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)

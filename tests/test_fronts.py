@@ -346,7 +346,20 @@ def test_front_gradient_through_the_envelope_is_finite_and_right():
     front = F.pareto_front("positive", [1.0], 0.05, zeta=0.05, kind="contiguous")
     a, t = np.asarray(front.shapers.amplitudes)[0], np.asarray(front.shapers.times)[0]
     assert float(front.insensitivity[0]) == pytest.approx(_numpy_contiguous(a, t, 0.05, 0.05), abs=1e-9)
-    gv, gz = jax.grad(lambda v, z: value(v, z, "contiguous"), argnums=(0, 1))(0.05, 0.05)
+    traced = []
+
+    def listen(event, _duration, **kw):
+        if event.endswith("jaxpr_trace_duration"):
+            traced.append(kw.get("fun_name"))
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        gv, gz = jax.grad(lambda v, z: value(v, z, "contiguous"), argnums=(0, 1))(0.05, 0.05)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    # D87: the host search inside the traced front reruns the concrete front's compiled kernels (before: traced,
+    # lowered and fetched from the persistent cache again, ~2.5 s here)
+    assert not {"_optimise", "_exact", "_polish"} & set(traced), traced
     h = 1e-6
     fv = (_numpy_contiguous(a, t, 0.05, 0.05 + h) - _numpy_contiguous(a, t, 0.05, 0.05 - h)) / (2 * h)
     fz = (_numpy_contiguous(a, t, 0.05 + h, 0.05) - _numpy_contiguous(a, t, 0.05 - h, 0.05)) / (2 * h)

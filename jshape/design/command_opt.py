@@ -1038,7 +1038,7 @@ def _traced_scores_body(taus, omega, zeta, vtol, kind, max_segments, opts):
     shapes = (jax.ShapeDtypeStruct((B, Km), jnp.float64), jax.ShapeDtypeStruct((B, Km), jnp.float64),
               jax.ShapeDtypeStruct((B, 2 * Km), jnp.float64), jax.ShapeDtypeStruct((B,), bool))
     sg = jax.lax.stop_gradient
-    d, f, x, joint = jax.pure_callback(host, shapes, sg(omega), sg(zeta), sg(vtol), vmap_method="sequential")
+    d, f, x, joint = _exported.host_search(host, shapes, sg(omega), sg(zeta), sg(vtol))
     omega, zeta, vtol = (jnp.asarray(a, float) for a in (omega, zeta, vtol))
     dist = jnp.asarray(float(opts["distance"]))
     sh = opts["shaper"]

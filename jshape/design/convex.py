@@ -1321,8 +1321,7 @@ def traced_solve(problem, blocks, omega, ctx):
                jax.ShapeDtypeStruct((), jnp.float64), jax.ShapeDtypeStruct((), jnp.int64)]
     host = functools.partial(_host, problem, N, T)
     sg = jax.lax.stop_gradient
-    outs = jax.pure_callback(host, tuple(shapes), sg(ctx.zeta), sg(ctx.ratio), sg(ctx.vtol),
-                             vmap_method="sequential")
+    outs = _exported.host_search(host, tuple(shapes), sg(ctx.zeta), sg(ctx.ratio), sg(ctx.vtol))
     y, leaves, ok, bound, residual, iters = outs[0], outs[1:-4], outs[-4], outs[-3], outs[-2], outs[-1]
     data = jax.tree_util.tree_unflatten(treedef, list(leaves))
     y = implicit_solution(km, y, data, ctx)

@@ -934,7 +934,7 @@ def _traced_front(family, d, vtol, kind, zeta, kwargs):
               jax.ShapeDtypeStruct((nd,), jnp.int64), jax.ShapeDtypeStruct((nd, L), jnp.float64),
               jax.ShapeDtypeStruct((nd,), bool), *leaf_shapes)
     sg = jax.lax.stop_gradient
-    outs = jax.pure_callback(host, shapes, sg(vtol), sg(zeta), vmap_method="sequential")
+    outs = _exported.host_search(host, shapes, sg(vtol), sg(zeta))
     a, t, n, bound, conv, residual, iters, ys, has = outs[:9]
     data = jax.tree_util.tree_unflatten(tdef, list(outs[9:]))
     vtol = jnp.asarray(vtol, float)
