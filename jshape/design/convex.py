@@ -552,6 +552,14 @@ def _split(y, N, T, Z):
     return out
 
 
+def reslot(y, N, T, Z, N2, T2):
+    """A KKT vector of slot sizes (N, T) laid out for sizes (N2 >= N, T2 >= T): every block padded with zeros,
+    the values of unused slots (what :func:`_pack` starts them at and the Newton keeps)."""
+    parts = _split(np.asarray(y), N, T, Z)
+    sizes = (N2, N2, T2, 1, 2 * Z, 1, T2, N2, 1)
+    return np.concatenate([np.pad(p, (0, n - len(p))) for p, n in zip(parts, sizes)])
+
+
 def _n_primal(N, T):
     return 2 * N + T + 1
 

@@ -913,14 +913,15 @@ def _traced_front(family, d, vtol, kind, zeta, kwargs):
             data = template
             if kind == "symmetric" and k is not None and k["prox"] == 0.0 and len(cand["amps"]) <= NK \
                     and len(k["touches"]) <= TK:
-                touches = _right_sided_touches(k, cand, z, v, c, blocks, NK, TK, Z)
-                data, y0 = X._pack(cand["times"] * c, cand["amps"], touches, k["ps"], NK, TK, Z,
-                                   width=(k["D"] * c, k["h"]))
-                y, res, _ = X._kkt_newton(X.kernel_model(None, blocks(z, v)), y0, data, ctx)
-                if float(res) <= 1e-9:
-                    ys[i], has[i] = np.asarray(y), True
-                else:
-                    data = template
+                touches = _right_sided_touches(k, cand, z, v, c, blocks, Z)
+                NB, TB = _polish_slots(cand, k)  # solved at the concrete polish's slots (its compiled Newton) ...
+                small, y0 = X._pack(cand["times"] * c, cand["amps"], touches, k["ps"], NB, TB, Z,
+                                    width=(k["D"] * c, k["h"]))
+                y, res, _ = X._kkt_newton(X.kernel_model(None, blocks(z, v)), y0, small, ctx)
+                if float(res) <= 1e-9:  # ... and laid out in the traced front's slots
+                    data, _ = X._pack(cand["times"] * c, cand["amps"], touches, k["ps"], NK, TK, Z,
+                                      width=(k["D"] * c, k["h"]))
+                    ys[i], has[i] = X.reslot(y, NB, TB, Z, NK, TK), True
             datas.append([np.asarray(leaf) for leaf in jax.tree_util.tree_leaves(data)])
         leaves = [np.stack([dl[j] for dl in datas]) for j in range(len(datas[0]))]
         return (a, t, n.astype(np.int64), np.asarray(f.bound, float), np.asarray(f.converged, bool),
@@ -962,7 +963,17 @@ _ZETA_STEP = 1e-6
 _VTOL_STEP = 1e-6
 
 
-def _right_sided_touches(k, cand, z, v, c, blocks, NK, TK, Z):
+def _polish_slots(cand, k):
+    """The KKT slot sizes (impulses, touches) of the concrete front point's width-mode polish
+    (:func:`jshape.design.convex.polish`'s buckets): the traced front's host solves its systems at these sizes,
+    whose Newton program the concrete search has already compiled (or a shipped export holds), not at the traced
+    front's :data:`_TRACE_KKT` slots, which would trace and compile one more program (D87)."""
+    from . import convex as X
+
+    return X._bucket(len(cand["amps"])), X._bucket(max(len(k["touches"]), 1))
+
+
+def _right_sided_touches(k, cand, z, v, c, blocks, Z):
     """The active touches whose KKT system carries the front point's derivative (D85).
 
     At zeta = 0 a symmetric front point's sensitivity curve is mirror-symmetric about r = 1: both band-end touches
@@ -991,14 +1002,16 @@ def _right_sided_touches(k, cand, z, v, c, blocks, NK, TK, Z):
         y, res, _ = X._kkt_newton(X.kernel_model(None, blocks(zz, vv)), np.asarray(y0), data, ctx)
         return (np.asarray(y), cz) if float(res) <= 1e-9 else (None, cz)
 
+    NB, TB = _polish_slots(cand, k)
+
     def end_ok(y, cz, zz, vv, drop):  # V at the dropped band end within the tolerance (the shaper in T_d units)
-        a, s_, _, h = X._split(y, NK, TK, Z)[:4]
+        a, s_, _, h = X._split(y, NB, TB, Z)[:4]
         return float(_vibration_np(a, s_ / cz, np.asarray([1.0 + drop * float(h[0])]), zz)[0]) <= vv * (1.0 + 1e-9)
 
     best, slope = touches, np.inf
     for drop in (-1.0, 1.0):
         sub = [t for t, e in zip(touches, ends) if e != drop]
-        data, y0 = X._pack(cand["times"] * c, cand["amps"], sub, k["ps"], NK, TK, Z, width=(k["D"] * c, k["h"]))
+        data, y0 = X._pack(cand["times"] * c, cand["amps"], sub, k["ps"], NB, TB, Z, width=(k["D"] * c, k["h"]))
         y, _ = root(data, y0, z, v)
         if y is None:
             continue
@@ -1006,7 +1019,7 @@ def _right_sided_touches(k, cand, z, v, c, blocks, NK, TK, Z):
                   ((_ZETA_STEP, v), (z, v - _VTOL_STEP), (z, v + _VTOL_STEP))]
         if any(yy is None or not end_ok(yy, cz, zz, vv, drop) for zz, vv, yy, cz in checks):
             continue
-        h0, h1 = (float(X._split(q, NK, TK, Z)[3][0]) for q in (y, checks[0][2]))
+        h0, h1 = (float(X._split(q, NB, TB, Z)[3][0]) for q in (y, checks[0][2]))
         if (h1 - h0) / _ZETA_STEP < slope:
             best, slope = sub, (h1 - h0) / _ZETA_STEP
     return best
