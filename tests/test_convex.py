@@ -303,3 +303,23 @@ def test_the_bound_is_proved_at_the_last_infeasible_probe():
     assert max_band_v(A, t, omega / OMEGA, zeta, lo, hi, 4001) <= vtol * (1 + 1e-9)
     assert float(res.duration_bound) <= float(res.duration) == pytest.approx(t.max(), abs=1e-15)
     assert float(res.gap) <= 1e-4, float(res.gap)
+
+
+def test_reslot_lays_a_kkt_vector_out_as_pack_does_at_larger_slots():
+    """D87: the traced front solves at the concrete polish's slots and hands the traced program the solution in
+    its larger slots; the layout must be the one :func:`_pack` gives at those slots (unused slots zero)."""
+    from jshape.design import convex as X
+
+    times, amps = np.array([0.0, 0.31, 0.62, 1.0]), np.array([0.2, 0.3, 0.3, 0.2])
+    touches = [(0, True, 0.93, -1.0), (0, True, 1.0, 0.0), (0, True, 1.07, 1.0)]
+    Z = 3
+    _, small = X._pack(times, amps, touches, [], 4, 4, Z, width=(1.0, 0.07))
+    _, large = X._pack(times, amps, touches, [], 32, 16, Z, width=(1.0, 0.07))
+    mult = np.arange(1.0, 1.0 + X.kkt_size(4, 4, Z) - X._n_primal(4, 4))  # nonzero multipliers go to their blocks
+    y = np.concatenate([small[:X._n_primal(4, 4)], mult])
+    got = X.reslot(y, 4, 4, Z, 32, 16)
+    assert got.shape == (X.kkt_size(32, 16, Z),)
+    np.testing.assert_array_equal(got[:X._n_primal(32, 16)], large[:X._n_primal(32, 16)])
+    for part, want in zip(X._split(got, 32, 16, Z)[4:], X._split(y, 4, 4, Z)[4:]):
+        np.testing.assert_array_equal(part[:len(want)], want)
+        assert not part[len(want):].any()
