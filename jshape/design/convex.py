@@ -1295,9 +1295,13 @@ def _host(problem, N, T, zeta, ratio, vtol):
     ok = bool(out.converged) and len(out.times) <= N and len(out.touches) <= T
     if ok:
         ps = _active_partial_sums(rule, out.amplitudes, tol=1e-9)
-        data, y0 = _pack(out.times, out.amplitudes, list(out.touches), ps, N, T, Z)
-        yy, res, _ = _kkt_newton(km, y0, data, ctx)
-        y = np.asarray(yy)
+        # solved at the concrete polish's slot buckets (the Newton program it has just run, or a shipped export),
+        # laid out in the traced slots (N, T): a system packed at (N, T) would trace and compile one more (D87)
+        NB, TB = _bucket(len(out.times)), _bucket(max(len(out.touches), 1))
+        small, y0 = _pack(out.times, out.amplitudes, list(out.touches), ps, NB, TB, Z)
+        yy, res, _ = _kkt_newton(km, y0, small, ctx)
+        data, _ = _pack(out.times, out.amplitudes, list(out.touches), ps, N, T, Z)
+        y = reslot(yy, NB, TB, Z, N, T)
         ok = float(res) <= _KKT_TOL
     leaves = [np.asarray(v) for v in jax.tree_util.tree_leaves(data)]
     return (y, *leaves, np.asarray(ok), np.asarray(out.bound), np.asarray(out.residual),
