@@ -339,11 +339,14 @@ def _front_value(v, z, kind):
 def test_front_gradient_through_the_envelope_is_finite_and_right():
     """D85. Contiguous kind (the envelope theorem, shaper held fixed in T_d): jax.grad in (vtol, zeta) equals
     central differences of a NumPy band width of the front's own shaper -- before, the unused KKT branch's
-    singular placeholder system made the zeta gradient NaN."""
+    singular placeholder system made the zeta gradient NaN.  Without the bound (no LP/KKT candidate: every point
+    takes that branch; the bound plays no part in the derivative) -- the previous code gives NaN here too."""
     import jax
 
-    value = _front_value
-    front = F.pareto_front("positive", [1.0], 0.05, zeta=0.05, kind="contiguous")
+    def value(v, z, kind):
+        return F.pareto_front("positive", [1.0], v, zeta=z, kind=kind, bound=False, on_fail="ignore").insensitivity[0]
+
+    front = F.pareto_front("positive", [1.0], 0.05, zeta=0.05, kind="contiguous", bound=False, on_fail="ignore")
     a, t = np.asarray(front.shapers.amplitudes)[0], np.asarray(front.shapers.times)[0]
     assert float(front.insensitivity[0]) == pytest.approx(_numpy_contiguous(a, t, 0.05, 0.05), abs=1e-9)
     traced = []
