@@ -131,6 +131,12 @@ def _build(family, theta, n_act, D):
     return Shaper(amps, times)
 
 
+@functools.partial(jax.jit, static_argnames=("family",))
+def _build_rows(theta, n_act, D, family):
+    """:func:`_build` of every row: one program (an eager ``vmap`` compiles each of its primitives on its own)."""
+    return jax.vmap(lambda t, n, x: _build(family, t, n, x))(theta, n_act, D)
+
+
 def _v2(x, r, zeta):
     """V(r)^2 of eq. 2.6 at ratios r (distance is 1 in every family)."""
     lam = pole(r * (2.0 * jnp.pi / jnp.sqrt(1.0 - zeta**2)), zeta)
@@ -500,11 +506,12 @@ def _random_starts(key, family, kind, counts, n_max, durations, seeds):
     k1, k2 = jax.random.split(jax.random.PRNGKey(key))
     b = len(rows)
     zt = 0.5 * jax.random.normal(k1, (b, n_max))
-    za = (0.6 * jax.random.normal(k2, (b, n_max))) if family != "um" else jnp.zeros((b, 1))
-    zc = jnp.zeros(b)
-    n_act = jnp.asarray([r[0] for r in rows])
-    d = jnp.asarray([r[1] for r in rows], dtype=float)
-    return (zt, za, zc), n_act, 0.12 * d + 0.01, jnp.full(b, 0.05), d
+    za = (0.6 * jax.random.normal(k2, (b, n_max))) if family != "um" else np.zeros((b, 1))
+    # host arrays (no eager programs; elementwise NumPy rounds as XLA's separate eager ops do)
+    zc = np.zeros(b)
+    n_act = np.asarray([r[0] for r in rows])
+    d = np.asarray([r[1] for r in rows], dtype=float)
+    return (zt, za, zc), n_act, 0.12 * d + 0.01, np.full(b, 0.05), d
 
 
 #: Rows per call of the front kernels (jshape._sharding.map_rows): one program for every batch and device count.
@@ -519,15 +526,15 @@ def _rows(fn, n_devices, n_rows, *args, **static):
 
 
 def _exact_rows(theta, n_act, D, zeta, vtol, family, kind, n_devices=1):
-    return _rows(_exact, n_devices, 3, theta, n_act, D, jnp.asarray(zeta, float), jnp.asarray(vtol, float),
+    return _rows(_exact, n_devices, 3, theta, n_act, D, np.asarray(zeta, float), np.asarray(vtol, float),
                  family=family, kind=kind)
 
 
 def _run(family, kind, zeta, vtol, starts, n_out, n_first, n_in, samples=_K_OPT, mu1=1e-3, target=0.9995,
          n_devices=1):
     theta0, n_act, h0, mu0, d = starts
-    best, hbest, gap = _rows(_optimise, n_devices, 6, theta0, n_act, h0, mu0, jnp.full(d.shape, mu1), d,
-                             jnp.asarray(zeta, float), jnp.asarray(vtol, float), family=family, kind=kind,
+    best, hbest, gap = _rows(_optimise, n_devices, 6, theta0, n_act, h0, mu0, np.full(np.shape(d), mu1), d,
+                             np.asarray(zeta, float), np.asarray(vtol, float), family=family, kind=kind,
                              n_out=n_out, n_first=n_first, n_in=n_in, samples=samples, target=target)
     ins, edges = _exact_rows(best, n_act, d, zeta, vtol, family, kind, n_devices)
     closed = (np.asarray(gap) <= 1e-3) & (np.asarray(hbest) > 0)
@@ -535,7 +542,7 @@ def _run(family, kind, zeta, vtol, starts, n_out, n_first, n_in, samples=_K_OPT,
 
 
 def _stack_theta(thetas):
-    return tuple(jnp.stack([jnp.asarray(t[i], float) for t in thetas]) for i in range(3))
+    return tuple(np.stack([np.asarray(t[i], float) for t in thetas]) for i in range(3))
 
 
 def _try_starts(rows, cand, durations, batch, family, kind, zeta, vtol, statics, keep_start=False, n_devices=1):
@@ -548,10 +555,10 @@ def _try_starts(rows, cand, durations, batch, family, kind, zeta, vtol, statics,
     n = len(rows)
     padded = rows * (batch // n) + rows[: batch % n] if n < batch else rows
     th = _stack_theta([r[1][:3] for r in padded])
-    n_a = jnp.asarray([r[1][3] for r in padded])
-    dd = jnp.asarray([durations[r[0]] for r in padded], dtype=float)
-    h0 = jnp.asarray([0.98 * r[1][4] for r in padded])
-    st = (th, n_a, h0, jnp.full(len(padded), 0.003), dd)
+    n_a = np.asarray([r[1][3] for r in padded])
+    dd = np.asarray([durations[r[0]] for r in padded], dtype=float)
+    h0 = np.asarray([0.98 * r[1][4] for r in padded])
+    st = (th, n_a, h0, np.full(len(padded), 0.003), dd)
     b2, ins2, _, closed2, _ = _run(family, kind, zeta, vtol, st, *statics, n_devices=n_devices)
     options = [(b2, np.asarray(ins2), np.asarray(closed2))]
     if keep_start:
@@ -655,10 +662,10 @@ def _gradient_search(family, kind, zeta, vtol, d, counts, seeds, key, statics, s
             f"({time.perf_counter() - t0:.0f} s)")
     # refine the winners (_K_REFINE samples, temperature 1e-6, secant target vtol (1 - 1e-6)), ratchet polish
     th = _stack_theta([c["theta"] for c in cand])
-    n_a = jnp.asarray([c["n"] for c in cand])
-    dj, zj, vj = jnp.asarray(d), jnp.asarray(zeta), jnp.asarray(vtol)
-    h0 = jnp.asarray([max(0.5 * c["ins"], 1e-3) * 0.995 for c in cand])
-    st = (th, n_a, h0, jnp.full(len(d), _MU_REFINE), dj)
+    n_a = np.asarray([c["n"] for c in cand])
+    dj, zj, vj = np.asarray(d, float), np.asarray(zeta, float), np.asarray(vtol, float)
+    h0 = np.asarray([max(0.5 * c["ins"], 1e-3) * 0.995 for c in cand])
+    st = (th, n_a, h0, np.full(len(d), _MU_REFINE), dj)
     b3, ins3, _, closed3, _ = _run(family, kind, zeta, vtol, st, n_out + 3, n_first, n_in, samples=_K_REFINE,
                                    mu1=1e-6, target=1.0 - 1e-6, n_devices=n_devices)
     for i in range(len(d)):
@@ -671,7 +678,7 @@ def _gradient_search(family, kind, zeta, vtol, d, counts, seeds, key, statics, s
         th, _, _ = _rows(_polish, n_devices, 3, th, n_a, dj, zj, vj, family=family, kind=kind,
                          steps=polish_steps)
     ins, edges = _exact_rows(th, n_a, dj, zj, vj, family, kind, n_devices)
-    shapers = jax.vmap(lambda t, n, x: _build(family, t, n, x))(th, n_a, dj)
+    shapers = _build_rows(th, n_a, dj, family)
     amps, times = np.asarray(shapers.amplitudes), np.asarray(shapers.times)
     iters = (n_first + n_out * n_in) + (n_first + (n_out + 3) * n_in) + polish_steps
     out = []
