@@ -254,25 +254,22 @@ def write(name, fn, args, sources):
 
 # ----------------------------------------------------------------------------- one program per request
 @functools.lru_cache(maxsize=64)
-def _request_jit(body, key, top=False, options=None):
-    """The request's jit: with compiler ``options`` (items; None: jshape's default) where they are allowed
-    (``top``: no trace, or an eager ``jacfwd`` / ``vmap`` only, :func:`jshape._xla.options_allowed`; D84), plain
-    (nestable) otherwise."""
-    return _xla.jit(lambda *args: body(key, *args), (None if options is None else dict(options)) if top else {})
+def _request_jit(body, key, top=False):
+    """The request's jit: with jshape's compiler options where they are allowed (``top``: no trace, or an eager
+    ``jacfwd`` / ``vmap`` only, :func:`jshape._xla.options_allowed`; D84), plain (nestable) otherwise."""
+    return _xla.jit(lambda *args: body(key, *args), None if top else {})
 
 
-def jit_per_request(body, key, *args, options=None):
+def jit_per_request(body, key, *args):
     """``body(key, *args)`` as one jitted program per (``body``, hashable ``key``), cached (docs/decisions.md D37).
 
     For the traced paths of the design entries (a host search in ``pure_callback`` plus implicit or envelope
     derivatives in jax.numpy): under a bare ``jax.grad`` / ``jax.jacfwd`` every primitive would otherwise compile
     as its own program.  ``key`` carries the request's static part (a problem, durations, options); an unhashable
-    one runs ``body`` as it is (op by op, same numbers).  ``options``: the program's compiler options where they
-    are allowed (default :data:`jshape._xla.DEFAULT`; a request that is mostly a kernel takes that kernel's).
+    one runs ``body`` as it is (op by op, same numbers).
     """
     try:
-        items = None if options is None else tuple(sorted(options.items()))
-        fn = _request_jit(body, key, _xla.options_allowed(), items)
+        fn = _request_jit(body, key, _xla.options_allowed())
     except TypeError:
         return body(key, *args)
     return fn(*args)

@@ -211,9 +211,9 @@ def test_a_traced_solve_is_one_program_per_request(monkeypatch):
 
     calls = []
     real = _exported.jit_per_request
-    def counted(body, key, *args, **options):
+    def counted(body, key, *args):
         calls.append((body, key))
-        return real(body, key, *args, **options)
+        return real(body, key, *args)
 
     monkeypatch.setattr(_exported, "jit_per_request", counted)
     w0 = 2.0

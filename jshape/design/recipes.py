@@ -994,8 +994,7 @@ def solve_batch(name, omega, zetas, vtols=0.05, *, steps=None, on_fail="raise", 
         # would otherwise be compiled as its own program
         _check_max_duration(fam, omega, zetas, max_duration)
         request = (fam.name, steps, on_fail, None if max_duration is None else float(max_duration), _first)
-        # at the family kernel's options (backend level 0: its cost is its while loops, D11)
-        return _exported.jit_per_request(_traced_batch, request, omega, zetas, vtols, options=FAST_COMPILE)
+        return _exported.jit_per_request(_traced_batch, request, omega, zetas, vtols)
     xp = np if concrete else jnp
     om, z, v = (a.reshape(-1) for a in xp.broadcast_arrays(
         *(xp.atleast_1d(xp.asarray(a, dtype=float)) for a in (omega, zetas, vtols))))
