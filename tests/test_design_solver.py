@@ -203,28 +203,6 @@ def test_public_solve_is_differentiable_in_omega_alone():
     assert abs(g[-1]) > 0.1
 
 
-def test_a_traced_solve_is_one_program_per_request(monkeypatch):
-    """D88: a traced solve runs as one jitted program per request (under a bare jacfwd every jax.numpy step around
-    the family kernel was compiled as a program of its own, ~45 of them), with the values of the plain call: the
-    jacfwd in omega is -times/omega exactly (see above) and the times are those of the concrete solve."""
-    from jshape import _exported
-
-    calls = []
-    real = _exported.jit_per_request
-    def counted(body, key, *args):
-        calls.append((body, key))
-        return real(body, key, *args)
-
-    monkeypatch.setattr(_exported, "jit_per_request", counted)
-    w0 = 2.0
-    times = np.asarray(solve("zvd", w0, 0.05, 0.05).times)
-    assert not calls  # concrete: no per-request program
-    out, g = jax.jvp(lambda w: solve("zvd", w, 0.05, 0.05).times, (w0,), (1.0,))
-    assert [c[0] for c in calls] == [R._traced_batch] and calls[0][1][0] == "zvd"
-    np.testing.assert_allclose(np.asarray(out), times, rtol=1e-13, atol=1e-15)
-    np.testing.assert_allclose(np.asarray(g), -times / w0, rtol=1e-10, atol=1e-14)
-
-
 def test_implicit_gradient_negative_shaper_matches_finite_differences():
     """IFT step (custom_root) at a solved um-zvd root vs central differences of solved roots (one batch)."""
     p = FAMILIES["um-zvd"].problem

@@ -96,7 +96,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import _exported, _xla, validation as _v
+from .. import _xla, validation as _v
 from .._sharding import mesh as _mesh, resolve_devices, run_blocks
 from ..types import Shaper
 from . import constraints as C
@@ -943,31 +943,8 @@ def _check_inputs(fam, omega, zetas, vtols, max_duration):
                 C.DurationBounds(hi=float(np.max(np.asarray(max_duration)))),)), zetas)
 
 
-def _check_max_duration(fam, omega, zetas, max_duration):
-    """``max_duration`` (seconds) must allow a positive shaper with zero vibration: half a damped period or more
-    (checked where omega and zeta are concrete)."""
-    if max_duration is None:
-        return
-    _v.check_positive("max_duration", max_duration)
-    if fam.positive and not _v.is_traced(zetas) and not _v.is_traced(omega):
-        Td = np.min(2 * np.pi / (np.asarray(omega, float) * np.sqrt(1 - np.asarray(zetas, float) ** 2)))
-        if float(max_duration) < 0.5 * Td * (1 - 1e-12):
-            raise ValueError(
-                f"max_duration={float(max_duration):g} is invalid for the positive family {fam.name!r}: "
-                f"allowed range is >= half the damped period, {0.5 * Td:.6g} s")
-
-
-def _traced_batch(request, omega, zetas, vtols):
-    """:func:`solve_batch` of one traced request (family, steps, on_fail, max_duration, first) as one program
-    (``first``: its first element, for :func:`solve`)."""
-    name, steps, on_fail, max_duration, first = request
-    res = solve_batch(name, omega, zetas, vtols, steps=steps, on_fail=on_fail, max_duration=max_duration,
-                      _raw=True, _traced_request=True)
-    return jax.tree_util.tree_map(lambda a: a[0], res) if first else res
-
-
 def solve_batch(name, omega, zetas, vtols=0.05, *, steps=None, on_fail="raise", max_duration=None, ladder=True,
-                shard=False, _raw=False, _traced_request=False, _first=False):
+                shard=False, _raw=False):
     """Solve the named family at every (omega, zeta, vtol) of the broadcast inputs (one vmapped kernel).
 
     ``zetas`` and ``vtols`` (and ``omega``) broadcast to a common 1-D batch;
@@ -989,17 +966,18 @@ def solve_batch(name, omega, zetas, vtols=0.05, *, steps=None, on_fail="raise", 
     fam = FAMILIES[_canonical(name)]
     _check_inputs(fam, omega, zetas, vtols, None)
     concrete = not any(_v.is_traced(a) for a in (omega, zetas, vtols))
-    if not concrete and not _traced_request:
-        # one program per request (D88): under an eager jacfwd / grad every jax.numpy step around the kernel
-        # would otherwise be compiled as its own program
-        _check_max_duration(fam, omega, zetas, max_duration)
-        request = (fam.name, steps, on_fail, None if max_duration is None else float(max_duration), _first)
-        return _exported.jit_per_request(_traced_batch, request, omega, zetas, vtols)
     xp = np if concrete else jnp
     om, z, v = (a.reshape(-1) for a in xp.broadcast_arrays(
         *(xp.atleast_1d(xp.asarray(a, dtype=float)) for a in (omega, zetas, vtols))))
     n = om.shape[0]
-    _check_max_duration(fam, om, z, max_duration)
+    if max_duration is not None:
+        _v.check_positive("max_duration", max_duration)
+        if fam.positive and not _v.is_traced(z):
+            Td = np.min(2 * np.pi / (np.asarray(om) * np.sqrt(1 - np.asarray(z) ** 2)))
+            if float(max_duration) < 0.5 * Td * (1 - 1e-12):
+                raise ValueError(
+                    f"max_duration={float(max_duration):g} is invalid for the positive family {fam.name!r}: "
+                    f"allowed range is >= half the damped period, {0.5 * Td:.6g} s")
     if fam.seeding == "closed":
         xa, ita, nva = np.zeros((P.sizes(P.tier_of(fam))[3],)), 0, 1
     else:
@@ -1029,11 +1007,8 @@ def solve(name, omega, zeta=0.0, vtol=0.05, *, steps=None, on_fail="raise", max_
     Differentiable in ``zeta``, ``vtol`` and ``omega`` (implicit derivatives):
     ``jax.jacfwd(lambda z: solve("ei", 1.0, z).times)(0.1)``.
     """
-    res = solve_batch(name, omega, zeta, vtol, steps=steps, on_fail=on_fail, max_duration=max_duration, _raw=True,
-                      _first=True)
-    if any(_v.is_traced(a) for a in (omega, zeta, vtol)):  # the traced request's program returned its element
-        return res
-    if _v.is_traced(res):  # constants inside an outer trace: the kernel ran nested, on a batch of one
+    res = solve_batch(name, omega, zeta, vtol, steps=steps, on_fail=on_fail, max_duration=max_duration, _raw=True)
+    if _v.is_traced(res):  # any leaf: with only omega traced the residual is concrete but the times are not
         return jax.tree_util.tree_map(lambda a: a[0], res)
     return _as_jax(jax.tree_util.tree_map(lambda a: np.asarray(a)[0], res))
 
