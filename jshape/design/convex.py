@@ -560,6 +560,21 @@ def reslot(y, N, T, Z, N2, T2):
     return np.concatenate([np.pad(p, (0, n - len(p))) for p, n in zip(parts, sizes)])
 
 
+def newton_in_slots(km, ctx, times, amps, touches, ps, solve_slots, slots, Z, width=None):
+    """The KKT Newton of an active set solved at ``solve_slots`` (N, T) and returned laid out at ``slots`` (the
+    traced paths' fixed sizes): (data at ``slots``, y at ``slots``, residual).
+
+    The traced front and the traced convex solve hand their host's solution to a program of fixed slot sizes;
+    solving at those sizes would trace and compile a Newton program no concrete call builds, so the system is
+    solved at the concrete polish's own buckets (the program it has just run, or a shipped export) and
+    :func:`reslot`-ed (D87)."""
+    (NB, TB), (N, T) = solve_slots, slots
+    small, y0 = _pack(times, amps, touches, ps, NB, TB, Z, width=width)
+    y, res, _ = _kkt_newton(km, y0, small, ctx)
+    data, _ = _pack(times, amps, touches, ps, N, T, Z, width=width)
+    return data, reslot(y, NB, TB, Z, N, T), res
+
+
 def _n_primal(N, T):
     return 2 * N + T + 1
 
@@ -1295,13 +1310,8 @@ def _host(problem, N, T, zeta, ratio, vtol):
     ok = bool(out.converged) and len(out.times) <= N and len(out.touches) <= T
     if ok:
         ps = _active_partial_sums(rule, out.amplitudes, tol=1e-9)
-        # solved at the concrete polish's slot buckets (the Newton program it has just run, or a shipped export),
-        # laid out in the traced slots (N, T): a system packed at (N, T) would trace and compile one more (D87)
-        NB, TB = _bucket(len(out.times)), _bucket(max(len(out.touches), 1))
-        small, y0 = _pack(out.times, out.amplitudes, list(out.touches), ps, NB, TB, Z)
-        yy, res, _ = _kkt_newton(km, y0, small, ctx)
-        data, _ = _pack(out.times, out.amplitudes, list(out.touches), ps, N, T, Z)
-        y = reslot(yy, NB, TB, Z, N, T)
+        buckets = (_bucket(len(out.times)), _bucket(max(len(out.touches), 1)))  # the concrete polish's (D87)
+        data, y, res = newton_in_slots(km, ctx, out.times, out.amplitudes, list(out.touches), ps, buckets, (N, T), Z)
         ok = float(res) <= _KKT_TOL
     leaves = [np.asarray(v) for v in jax.tree_util.tree_leaves(data)]
     return (y, *leaves, np.asarray(ok), np.asarray(out.bound), np.asarray(out.residual),

@@ -921,14 +921,11 @@ def _traced_front(family, d, vtol, kind, zeta, kwargs):
             if kind == "symmetric" and k is not None and k["prox"] == 0.0 and len(cand["amps"]) <= NK \
                     and len(k["touches"]) <= TK:
                 touches = _right_sided_touches(k, cand, z, v, c, blocks, Z)
-                NB, TB = _polish_slots(cand, k)  # solved at the concrete polish's slots (its compiled Newton) ...
-                small, y0 = X._pack(cand["times"] * c, cand["amps"], touches, k["ps"], NB, TB, Z,
-                                    width=(k["D"] * c, k["h"]))
-                y, res, _ = X._kkt_newton(X.kernel_model(None, blocks(z, v)), y0, small, ctx)
-                if float(res) <= 1e-9:  # ... and laid out in the traced front's slots
-                    data, _ = X._pack(cand["times"] * c, cand["amps"], touches, k["ps"], NK, TK, Z,
-                                      width=(k["D"] * c, k["h"]))
-                    ys[i], has[i] = X.reslot(y, NB, TB, Z, NK, TK), True
+                got, y, res = X.newton_in_slots(X.kernel_model(None, blocks(z, v)), ctx, cand["times"] * c,
+                                                cand["amps"], touches, k["ps"], _polish_slots(cand, k), (NK, TK), Z,
+                                                width=(k["D"] * c, k["h"]))
+                if float(res) <= 1e-9:
+                    data, ys[i], has[i] = got, y, True
             datas.append([np.asarray(leaf) for leaf in jax.tree_util.tree_leaves(data)])
         leaves = [np.stack([dl[j] for dl in datas]) for j in range(len(datas[0]))]
         return (a, t, n.astype(np.int64), np.asarray(f.bound, float), np.asarray(f.converged, bool),
