@@ -252,27 +252,45 @@ def write(name, fn, args, sources):
     return path
 
 
-# ----------------------------------------------------------------------------- one program per request
-@functools.lru_cache(maxsize=64)
-def _request_jit(body, key, top=False):
-    """The request's jit: with jshape's compiler options where they are allowed (``top``: no trace, or an eager
-    ``jacfwd`` / ``vmap`` only, :func:`jshape._xla.options_allowed`; D84), plain (nestable) otherwise."""
-    return _xla.jit(lambda *args: body(key, *args), None if top else {})
+# ----------------------------------------------------------------------------- two programs per request
+@functools.lru_cache(maxsize=128)
+def _request_jit(body, key, top=False, part="answer"):
+    """The request's jit for one ``part``: with jshape's compiler options where they are allowed (``top``: no
+    trace, or an eager ``jacfwd`` / ``vmap`` only, :func:`jshape._xla.options_allowed`; D84), plain (nestable)
+    otherwise."""
+    if part == "search":
+        def search(*args):
+            return body(key, *args, found=None)
+        return _xla.jit(search, None if top else {})
+
+    def answer(found, *args):
+        return body(key, *args, found=found)
+    return _xla.jit(answer, None if top else {})
 
 
 def jit_per_request(body, key, *args):
-    """``body(key, *args)`` as one jitted program per (``body``, hashable ``key``), cached (docs/decisions.md D37).
+    """``body(key, *args)`` as two jitted programs per (``body``, hashable ``key``), cached (docs/decisions.md D37,
+    D89).
 
     For the traced paths of the design entries (a host search in ``pure_callback`` plus implicit or envelope
     derivatives in jax.numpy): under a bare ``jax.grad`` / ``jax.jacfwd`` every primitive would otherwise compile
-    as its own program.  ``key`` carries the request's static part (a problem, durations, options); an unhashable
-    one runs ``body`` as it is (op by op, same numbers).
+    as its own program.  ``body(key, *args, found=None)`` returns the host search's outputs (it calls
+    :func:`host_search` and nothing else that costs), ``body(key, *args, found=outputs)`` the answer from them.
+    They are two programs because a program holding a callback never comes back from JAX's persistent cache (its
+    callback is keyed by a per-process address, so its cache key changes in every process): the search's program
+    is a callback and little else (compiled in ~0.02 s), the answer's -- the implicit or envelope derivatives, the
+    program worth caching (3-5 s of XLA for a front point's ``jax.grad``) -- holds none and is read from disk in a
+    later process.  The search gets its arguments without their derivatives (``stop_gradient``): it takes none.
+    ``key`` carries the request's static part (a problem, durations, options); an unhashable one runs ``body`` as
+    it is (op by op, same numbers).  Under a user's outer ``jax.jit`` both are inlined into the user's program.
     """
+    quiet = jax.tree_util.tree_map(jax.lax.stop_gradient, args)
     try:
-        fn = _request_jit(body, key, _xla.options_allowed())
+        top = _xla.options_allowed()
+        search, answer = _request_jit(body, key, top, "search"), _request_jit(body, key, top, "answer")
     except TypeError:
-        return body(key, *args)
-    return fn(*args)
+        return body(key, *args, found=body(key, *quiet, found=None))
+    return answer(search(*quiet), *args)
 
 
 def host_search(host, result_shapes, *args):
@@ -282,11 +300,13 @@ def host_search(host, result_shapes, *args):
     JAX runs a callback under ``jax.default_device`` of the device that called it, and the default device is
     part of every ``jax.jit`` cache key: each jitted kernel the host search calls would be traced, lowered and
     compiled (or fetched from the persistent cache) again, though a concrete call had just compiled the very
-    same program.  ``host`` runs with the default device unset again, as at top level."""
+    same program.  ``host`` runs with the default device unset again, as at top level.  The arguments enter
+    without their derivatives (``stop_gradient``): a search takes none."""
     def run(*a):
         with jax.default_device(None):
             return host(*a)
 
+    args = jax.tree_util.tree_map(jax.lax.stop_gradient, args)
     return jax.pure_callback(run, result_shapes, *args, vmap_method="sequential")
 
 

@@ -167,3 +167,46 @@ def test_two_processes_share_one_directory_at_once(tmp_path):
     assert len(os.listdir(os.path.join(d, _executables.SUBDIR))) == 1
     third = _child(JSHAPE_CACHE_DIR=d)
     assert third["exports"] == ["store"] and third["value"] == seen[0]["value"] == seen[1]["value"]
+
+
+# D89: a traced design entry's first derivative in a later process.  The child differentiates a convex solve in zeta
+# and reports each program JAX compiled or read from the persistent cache (a read is announced by its retrieval
+# event just before the program's compile event).
+GRAD_CHILD = r"""
+import json, jax
+events = []
+def listen(event, duration, **kw):
+    if event.endswith("cache_retrieval_time_sec"):
+        events.append(("hit", None, duration))
+    elif event.endswith("backend_compile_duration"):
+        hit = bool(events) and events[-1][0] == "hit"
+        events.append(("program", str(kw.get("fun_name")), duration, hit))
+jax.monitoring.register_event_duration_secs_listener(listen)
+import jshape
+from jshape import design
+from jshape.design import constraints as C
+one = design.Problem(None, (C.UnitSum(), C.Positive(), C.Band(0.9, 1.1)))
+g = jax.grad(lambda z: design.solve_problem(one, 4.789, zeta=z).duration)(0.03)
+print("CHILD " + json.dumps({"grad": float(g).hex(), "programs": [e[1:] for e in events if e[0] == "program"]}))
+"""
+
+
+def test_a_traced_entrys_derivative_program_comes_from_the_cache_in_a_later_process(tmp_path):
+    """A program holding a host callback never comes back from JAX's persistent cache (its key changes in every
+    process), so the traced entries keep the callback in a small program of its own and the implicit derivatives
+    in another (``_exported.jit_per_request``, D89): every program the first process compiled for a while
+    (>= 0.3 s) is read from the cache by the second, with the same gradient bits.  Before D89 the search and the
+    derivatives were one program, compiled again (~3 s) in every process."""
+    def run():
+        p = subprocess.run([sys.executable, "-c", GRAD_CHILD], capture_output=True, text=True, timeout=600,
+                           env=_env(JSHAPE_CACHE_DIR=str(tmp_path)))
+        assert p.returncode == 0, p.stderr[-3000:]
+        return _parse(p.stdout)
+
+    first, second = run(), run()
+    assert first["grad"] == second["grad"]
+    big = {name for name, seconds, hit in first["programs"] if not hit and seconds >= 0.3}
+    missed = {name for name, _, hit in second["programs"] if not hit}
+    assert big, first["programs"]
+    assert not big & missed, (big & missed, second["programs"])
+    assert any(hit for name, _, hit in second["programs"] if name in big)

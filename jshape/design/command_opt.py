@@ -1008,13 +1008,14 @@ def _traced_scores(taus, omega, zeta, vtol, kind, max_segments, opts):
     return _exported.jit_per_request(_traced_scores_request, request, omega, zeta, vtol)
 
 
-def _traced_scores_request(request, omega, zeta, vtol):
+def _traced_scores_request(request, omega, zeta, vtol, found=None):
     taus, kind, max_segments, opts = request
-    return _traced_scores_body(np.asarray(taus, float), omega, zeta, vtol, kind, max_segments, dict(opts))
+    return _traced_scores_body(np.asarray(taus, float), omega, zeta, vtol, kind, max_segments, dict(opts), found)
 
 
-def _traced_scores_body(taus, omega, zeta, vtol, kind, max_segments, opts):
-    """Host search (pure_callback), exact score of the chosen layout."""
+def _traced_scores_body(taus, omega, zeta, vtol, kind, max_segments, opts, found=None):
+    """Host search (pure_callback; ``found=None`` returns its outputs), exact score of the chosen layout
+    (``found=<those>``; :func:`jshape._exported.jit_per_request`)."""
     _v.check_choice("kind", kind, KINDS)
     Km = _v.check_count("max_segments", max_segments)
     B = taus.size
@@ -1037,8 +1038,9 @@ def _traced_scores_body(taus, omega, zeta, vtol, kind, max_segments, opts):
 
     shapes = (jax.ShapeDtypeStruct((B, Km), jnp.float64), jax.ShapeDtypeStruct((B, Km), jnp.float64),
               jax.ShapeDtypeStruct((B, 2 * Km), jnp.float64), jax.ShapeDtypeStruct((B,), bool))
-    sg = jax.lax.stop_gradient
-    d, f, x, joint = _exported.host_search(host, shapes, sg(omega), sg(zeta), sg(vtol))
+    if found is None:
+        return _exported.host_search(host, shapes, omega, zeta, vtol)
+    d, f, x, joint = found
     omega, zeta, vtol = (jnp.asarray(a, float) for a in (omega, zeta, vtol))
     dist = jnp.asarray(float(opts["distance"]))
     sh = opts["shaper"]

@@ -1323,10 +1323,11 @@ def _host(problem, N, T, zeta, ratio, vtol):
 _TANGENT_TOL = 1e-7
 
 
-def traced_solve(problem, blocks, omega, ctx):
+def traced_solve(problem, blocks, omega, ctx, found=None):
     """The convex path under jit / vmap / grad: the host search through ``jax.pure_callback``, the solution's
     derivatives from the implicit-function theorem on its KKT system (custom_root).  Results are padded to
-    :data:`TRACE_SLOTS` impulses (unused slots: amplitude 0 at time 0)."""
+    :data:`TRACE_SLOTS` impulses (unused slots: amplitude 0 at time 0).  ``found=None`` returns the host search's
+    outputs, ``found=<those>`` the result from them (:func:`jshape._exported.jit_per_request`)."""
     from ..types import Shaper
     from .solver import SolveResult
 
@@ -1342,8 +1343,9 @@ def traced_solve(problem, blocks, omega, ctx):
     shapes += [jax.ShapeDtypeStruct((), bool), jax.ShapeDtypeStruct((), jnp.float64),
                jax.ShapeDtypeStruct((), jnp.float64), jax.ShapeDtypeStruct((), jnp.int64)]
     host = functools.partial(_host, problem, N, T)
-    sg = jax.lax.stop_gradient
-    outs = _exported.host_search(host, tuple(shapes), sg(ctx.zeta), sg(ctx.ratio), sg(ctx.vtol))
+    if found is None:
+        return _exported.host_search(host, tuple(shapes), ctx.zeta, ctx.ratio, ctx.vtol)
+    outs = found
     y, leaves, ok, bound, residual, iters = outs[0], outs[1:-4], outs[-4], outs[-3], outs[-2], outs[-1]
     data = jax.tree_util.tree_unflatten(treedef, list(leaves))
     y = implicit_solution(km, y, data, ctx)

@@ -870,13 +870,14 @@ TRACE_SLOTS = 64
 _TRACE_KKT = (32, 16)
 
 
-def _traced_front_request(request, vtol, zeta):
-    """:func:`_traced_front` of one request (family, durations, kind, options), run as one jitted program (D37)."""
+def _traced_front_request(request, vtol, zeta, found=None):
+    """:func:`_traced_front` of one request (family, durations, kind, options), run as two jitted programs, the
+    host search's and the answer's (D37, D89)."""
     family, d, kind, kwargs = request
-    return _traced_front(family, np.asarray(d, float), vtol, kind, zeta, dict(kwargs))
+    return _traced_front(family, np.asarray(d, float), vtol, kind, zeta, dict(kwargs), found)
 
 
-def _traced_front(family, d, vtol, kind, zeta, kwargs):
+def _traced_front(family, d, vtol, kind, zeta, kwargs, found=None):
     """pareto_front under jit / vmap / grad in vtol and zeta.
 
     The search runs on the host through ``jax.pure_callback``.  Derivatives of the front's insensitivity:
@@ -884,7 +885,9 @@ def _traced_front(family, d, vtol, kind, zeta, kwargs):
     on that KKT system (h* as a function of zeta and vtol, its touching points and active bounds held);
     otherwise the envelope theorem on the exact insensitivity with the shaper held fixed in T_d (exact where
     the optimum's value is a smooth function of the parameters: the contiguous kind).  The bound comes back
-    without a derivative; shapers are padded to :data:`TRACE_SLOTS` impulses; no certificates are attached."""
+    without a derivative; shapers are padded to :data:`TRACE_SLOTS` impulses; no certificates are attached.
+    ``found=None`` returns the host search's outputs, ``found=<those>`` the front from them
+    (:func:`jshape._exported.jit_per_request`)."""
     from . import constraints as C
     from . import convex as X
     from .solver import make_context
@@ -938,10 +941,10 @@ def _traced_front(family, d, vtol, kind, zeta, kwargs):
               jax.ShapeDtypeStruct((nd,), bool), jax.ShapeDtypeStruct((nd,), jnp.float64),
               jax.ShapeDtypeStruct((nd,), jnp.int64), jax.ShapeDtypeStruct((nd, L), jnp.float64),
               jax.ShapeDtypeStruct((nd,), bool), *leaf_shapes)
-    sg = jax.lax.stop_gradient
-    outs = _exported.host_search(host, shapes, sg(vtol), sg(zeta))
-    a, t, n, bound, conv, residual, iters, ys, has = outs[:9]
-    data = jax.tree_util.tree_unflatten(tdef, list(outs[9:]))
+    if found is None:
+        return _exported.host_search(host, shapes, vtol, zeta)
+    a, t, n, bound, conv, residual, iters, ys, has = found[:9]
+    data = jax.tree_util.tree_unflatten(tdef, list(found[9:]))
     vtol = jnp.asarray(vtol, float)
     zeta = jnp.asarray(zeta, float)
     omega = 2.0 * jnp.pi / jnp.sqrt(1.0 - zeta**2)

@@ -798,14 +798,14 @@ def _square_global(problem, ctx, omega, seeds, n_seeds, key, max_iter):
     return dataclasses.replace(res, note=note)
 
 
-def _traced_convex(problem, omega, ctx):
-    """The traced convex solve of ``problem`` (run as one jitted program per problem, D37: under a bare
-    ``jax.grad`` its callback, custom_root and tangent solve compiled 386 one-primitive programs for the
-    tutorial's two-mode problem, 16 s for a first gradient)."""
+def _traced_convex(problem, omega, ctx, found=None):
+    """The traced convex solve of ``problem`` (run as two jitted programs per problem, the host search's and the
+    answer's, D37, D89: under a bare ``jax.grad`` its callback, custom_root and tangent solve compiled 386
+    one-primitive programs for the tutorial's two-mode problem, 16 s for a first gradient)."""
     from . import convex as X
 
     blocks, _ = X.convex_blocks(problem, ctx)
-    return X.traced_solve(problem, blocks, omega, ctx)
+    return X.traced_solve(problem, blocks, omega, ctx, found)
 
 
 def _solve_convex(problem, blocks, omega, ctx, progress):
