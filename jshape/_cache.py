@@ -15,9 +15,10 @@ platform's user cache unless the user already chose one:
   on Windows.
 
 When jshape sets the directory it also sets JAX's thresholds: every
-executable whose compilation took at least 0.05 s is stored (JAX's default,
-1 s, would skip most of jshape's kernels, which compile in 0.1-1 s), and the
-cache is bounded at 2 GiB with least-recently-used eviction.  Bounding it
+executable is stored, however short its compilation (JAX's default, 1 s,
+would skip most of jshape's kernels, which compile in 0.1-1 s, and the eager
+helpers and small jitted steps around them, 5-30 ms each, would compile again
+in every process; D15, D90), and the cache is bounded at 2 GiB with least-recently-used eviction.  Bounding it
 turns on JAX's file lock (``filelock``) around every read and write, which is
 what makes the cache safe with several processes at once (pytest-xdist
 workers, a sweep over many processes): without the lock JAX writes entries in
@@ -38,8 +39,9 @@ from pathlib import Path
 
 import jax
 
-#: Smallest compile time (seconds) worth an entry on disk when jshape configures the cache.
-MIN_COMPILE_TIME_S = 0.05
+#: Smallest compile time (seconds) worth an entry on disk when jshape configures the cache: every program (D90; a
+#: read is cheaper than the smallest compile once a write no longer scans the directory, D72).
+MIN_COMPILE_TIME_S = 0.0
 #: Size bound of the cache jshape configures (bytes); bounded also means locked (see module doc).
 MAX_SIZE_BYTES = 2 * 1024**3
 
