@@ -196,7 +196,8 @@ def test_a_traced_entrys_derivative_program_comes_from_the_cache_in_a_later_proc
     process), so the traced entries keep the callback in a small program of its own and the implicit derivatives
     in another (``_exported.jit_per_request``, D89): every program the first process compiled for a while
     (>= 0.3 s) is read from the cache by the second, with the same gradient bits.  Before D89 the search and the
-    derivatives were one program, compiled again (~3 s) in every process."""
+    derivatives were one program, compiled again (~3 s) in every process; before D90 the small programs (< 0.05 s)
+    were compiled again too."""
     def run():
         p = subprocess.run([sys.executable, "-c", GRAD_CHILD], capture_output=True, text=True, timeout=600,
                            env=_env(JSHAPE_CACHE_DIR=str(tmp_path)))
@@ -210,3 +211,7 @@ def test_a_traced_entrys_derivative_program_comes_from_the_cache_in_a_later_proc
     assert big, first["programs"]
     assert not big & missed, (big & missed, second["programs"])
     assert any(hit for name, _, hit in second["programs"] if name in big)
+    # D90: every program is cached, the 5-30 ms ones too -- all but the search's, which is never written (it could
+    # not be read back)
+    assert missed == {"jit(search)"}, second["programs"]
+    assert not [f for f in os.listdir(tmp_path) if f.startswith("jit_search")]
