@@ -18,8 +18,8 @@ When jshape sets the directory it also sets JAX's thresholds: every
 executable is stored, however short its compilation (JAX's default, 1 s,
 would skip most of jshape's kernels, which compile in 0.1-1 s, and the eager
 helpers and small jitted steps around them, 5-30 ms each, would compile again
-in every process; D15, D90), and the cache is bounded at 2 GiB with least-recently-used eviction.  Bounding it
-turns on JAX's file lock (``filelock``) around every read and write, which is
+in every process; D15, D90), and the cache is bounded at 2 GiB with
+least-recently-used eviction.  Bounding it turns on JAX's file lock (``filelock``) around every read and write, which is
 what makes the cache safe with several processes at once (pytest-xdist
 workers, a sweep over many processes): without the lock JAX writes entries in
 place and a concurrent reader can meet a half-written file

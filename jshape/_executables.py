@@ -29,6 +29,7 @@ loads it with ``jax.experimental.serialize_executable`` -- no lowering, no cache
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import os
@@ -95,6 +96,17 @@ def _count_hit(event, **_):
 jax.monitoring.register_event_listener(_count_hit)
 
 
+def never_written():
+    """A context in which JAX writes no persistent-cache entry: a thread-local entry-size floor (the in-memory jit
+    caches are not keyed on it).  A no-op where JAX lacks the setting."""
+    try:
+        from jax._src import config as jcfg
+
+        return jcfg.persistent_cache_min_entry_size_bytes(1 << 62)
+    except (ImportError, AttributeError):  # pragma: no cover - depends on the JAX version
+        return contextlib.nullcontext()
+
+
 def _compile_fresh(compile_fn, args):
     """``compile_fn(*args)`` (a ``jax.stages.Compiled``) compiled outside JAX's persistent cache where JAX allows
     it; returns (compiled, whether it is a fresh compile, i.e. serializable)."""
@@ -102,8 +114,7 @@ def _compile_fresh(compile_fn, args):
 
     _HITS.active, _HITS.hit = True, False
     try:
-        with jcfg.compilation_cache_include_metadata_in_key(True), \
-                jcfg.persistent_cache_min_entry_size_bytes(1 << 62):
+        with jcfg.compilation_cache_include_metadata_in_key(True), never_written():
             compiled = compile_fn(*args)
     finally:
         _HITS.active = False

@@ -20,7 +20,6 @@ an export is stale, so CI says when to re-run the script.
 """
 from __future__ import annotations
 
-import contextlib
 import contextvars
 import functools
 import hashlib
@@ -291,20 +290,9 @@ def jit_per_request(body, key, *args):
         search, answer = _request_jit(body, key, top, "search"), _request_jit(body, key, top, "answer")
     except TypeError:
         return body(key, *args, found=body(key, *quiet, found=None))
-    with _never_written():  # a program holding a callback is never read back (D89): no entry for it (D90)
+    with _executables.never_written():  # a program holding a callback is never read back (D89): no entry for it (D90)
         found = search(*quiet)
     return answer(found, *args)
-
-
-def _never_written():
-    """A context in which JAX writes no persistent-cache entry (a thread-local entry-size floor; the in-memory
-    jit caches are not keyed on it).  A no-op where JAX lacks the setting."""
-    try:
-        from jax._src import config as jcfg
-
-        return jcfg.persistent_cache_min_entry_size_bytes(1 << 62)
-    except (ImportError, AttributeError):  # pragma: no cover - depends on the JAX version
-        return contextlib.nullcontext()
 
 
 def host_search(host, result_shapes, *args):
