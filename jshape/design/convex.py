@@ -783,6 +783,13 @@ def _bucket(n, sizes=(4, 8, 12, 16, 24, 32, 48, 64)):
     return int(math.ceil(n / 16) * 16)
 
 
+def polish_slots(n_impulses, n_touches):
+    """The KKT slot sizes (impulses, touches) :func:`polish` solves an active set at.  The traced paths' hosts
+    solve at the same sizes -- the Newton program the concrete search has just run, or a shipped export -- and
+    :func:`reslot` the solution into their own fixed slots (D87)."""
+    return _bucket(n_impulses), _bucket(max(n_touches, 1))
+
+
 def _find_touches(km, ctx, times, amps, curves, rel=0.03, grid=4001, ends=False):
     """Touching points of every curve: local maxima of (W - b)/b above -rel, and the curve ends.
 
@@ -948,7 +955,7 @@ def polish(problem, ctx, times, amps, blocks, *, max_rounds=12, gap=0.0, simplif
     step = {c: (cv.hi - cv.lo) / 4000.0 for c, cv in enumerate(curves)}
     for rnd in range(max_rounds):
         n = len(times)
-        N, T = _bucket(n), _bucket(max(len(touches), 1))
+        N, T = polish_slots(n, len(touches))
         y, res, prox, data, it = _solve_active(km, ctx, times, amps, touches, ps, N, T, Z,
                                                None if width is None else (width[0], hw))
         state["iterations"] += it
@@ -1310,8 +1317,8 @@ def _host(problem, N, T, zeta, ratio, vtol):
     ok = bool(out.converged) and len(out.times) <= N and len(out.touches) <= T
     if ok:
         ps = _active_partial_sums(rule, out.amplitudes, tol=1e-9)
-        buckets = (_bucket(len(out.times)), _bucket(max(len(out.touches), 1)))  # the concrete polish's (D87)
-        data, y, res = newton_in_slots(km, ctx, out.times, out.amplitudes, list(out.touches), ps, buckets, (N, T), Z)
+        data, y, res = newton_in_slots(km, ctx, out.times, out.amplitudes, list(out.touches), ps,
+                                       polish_slots(len(out.times), len(out.touches)), (N, T), Z)
         ok = float(res) <= _KKT_TOL
     leaves = [np.asarray(v) for v in jax.tree_util.tree_leaves(data)]
     return (y, *leaves, np.asarray(ok), np.asarray(out.bound), np.asarray(out.residual),

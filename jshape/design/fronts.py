@@ -924,8 +924,9 @@ def _traced_front(family, d, vtol, kind, zeta, kwargs, found=None):
             if kind == "symmetric" and k is not None and k["prox"] == 0.0 and len(cand["amps"]) <= NK \
                     and len(k["touches"]) <= TK:
                 touches = _right_sided_touches(k, cand, z, v, c, blocks, Z)
+                slots = X.polish_slots(len(cand["amps"]), len(k["touches"]))  # the concrete polish's (D87)
                 got, y, res = X.newton_in_slots(X.kernel_model(None, blocks(z, v)), ctx, cand["times"] * c,
-                                                cand["amps"], touches, k["ps"], _polish_slots(cand, k), (NK, TK), Z,
+                                                cand["amps"], touches, k["ps"], slots, (NK, TK), Z,
                                                 width=(k["D"] * c, k["h"]))
                 if float(res) <= 1e-9:
                     data, ys[i], has[i] = got, y, True
@@ -970,16 +971,6 @@ _ZETA_STEP = 1e-6
 _VTOL_STEP = 1e-6
 
 
-def _polish_slots(cand, k):
-    """The KKT slot sizes (impulses, touches) of the concrete front point's width-mode polish
-    (:func:`jshape.design.convex.polish`'s buckets): the traced front's host solves its systems at these sizes,
-    whose Newton program the concrete search has already compiled (or a shipped export holds), not at the traced
-    front's :data:`_TRACE_KKT` slots, which would trace and compile one more program (D87)."""
-    from . import convex as X
-
-    return X._bucket(len(cand["amps"])), X._bucket(max(len(k["touches"]), 1))
-
-
 def _right_sided_touches(k, cand, z, v, c, blocks, Z):
     """The active touches whose KKT system carries the front point's derivative (D85).
 
@@ -1009,7 +1000,7 @@ def _right_sided_touches(k, cand, z, v, c, blocks, Z):
         y, res, _ = X._kkt_newton(X.kernel_model(None, blocks(zz, vv)), np.asarray(y0), data, ctx)
         return (np.asarray(y), cz) if float(res) <= 1e-9 else (None, cz)
 
-    NB, TB = _polish_slots(cand, k)
+    NB, TB = X.polish_slots(len(cand["amps"]), len(k["touches"]))  # the concrete polish's slots (D87)
 
     def end_ok(y, cz, zz, vv, drop):  # V at the dropped band end within the tolerance (the shaper in T_d units)
         a, s_, _, h = X._split(y, NB, TB, Z)[:4]
