@@ -81,9 +81,12 @@ def environment():
         import jaxlib
 
         client = jax.devices()[0].client
+        # the process index and its own devices too: an executable names the devices it was compiled for, and
+        # under jax.distributed another process's entry cannot be loaded (its devices are not this process's)
         _ENVIRONMENT.append(repr((FORMAT, jax.__version__, jaxlib.__version__, client.platform,
-                                  client.platform_version, jax.process_count(),
-                                  [(d.id, d.device_kind) for d in jax.devices()], os.environ.get("XLA_FLAGS", ""),
+                                  client.platform_version, jax.process_count(), jax.process_index(),
+                                  [(d.id, d.device_kind) for d in jax.devices()],
+                                  [d.id for d in jax.local_devices()], os.environ.get("XLA_FLAGS", ""),
                                   _cpu_flags())))
     return _ENVIRONMENT[0]
 
@@ -242,7 +245,7 @@ class StoredExecutable:
 
     def __call__(self, *args):
         if self._compiled is None:
-            if not (self._one_device or _placed_on(args, {jax.devices()[0]})):
+            if not (self._one_device or _placed_on(args, {jax.local_devices()[0]})):
                 return self.fallback(*args)
             with self._lock:
                 if self._compiled is None:
@@ -308,9 +311,11 @@ class StoredExecutable:
         if payload is not None:
             t0 = time.perf_counter()
             try:
-                # onto the default device: without execution_devices JAX assigns it every device of the process,
-                # and in a multi-device process the executable then expects one shard per device (D81)
-                compiled = se.deserialize_and_load(payload, in_tree, out_tree, execution_devices=[jax.devices()[0]])
+                # onto the process's default device: without execution_devices JAX assigns it every device of the
+                # process, and in a multi-device process the executable then expects one shard per device (D81);
+                # not jax.devices()[0], which under jax.distributed is process 0's device for every process
+                compiled = se.deserialize_and_load(payload, in_tree, out_tree,
+                                                   execution_devices=[jax.local_devices()[0]])
                 self._devices = _devices_of(compiled)
                 self._keep(payload)
                 os.utime(self.path)  # recently used: the size bound removes the oldest first

@@ -19,15 +19,17 @@ from . import validation as _v
 
 
 def resolve_devices(shard):
-    """Device count of a ``shard`` argument: False/None -> 1, True -> all devices, an int -> that many."""
+    """Device count of a ``shard`` argument: False/None -> 1, True -> all of this process's devices, an int -> that
+    many of them.  Only the process's own devices (``jax.local_devices()``): under ``jax.distributed`` each process
+    solves its own share (docs/scaling.md), and a block put on another process's device cannot be read back."""
     if shard is False or shard is None:
         return 1
-    count = jax.device_count()
+    count = jax.local_device_count()
     if shard is True:
         return count
     n = _v.check_count("shard", shard)
     if n > count:
-        raise ValueError(f"shard={n} is invalid: allowed range is 1..{count} (available devices)")
+        raise ValueError(f"shard={n} is invalid: allowed range is 1..{count} (this process's devices)")
     return n
 
 
@@ -77,8 +79,8 @@ def _pool():
 
 @functools.lru_cache(maxsize=None)
 def mesh(n_devices):
-    """The 1-d mesh (axis "d") of the first ``n_devices`` devices."""
-    return jax.sharding.Mesh(np.asarray(jax.devices()[:n_devices]), ("d",))
+    """The 1-d mesh (axis "d") of this process's first ``n_devices`` devices."""
+    return jax.sharding.Mesh(np.asarray(jax.local_devices()[:n_devices]), ("d",))
 
 
 def map_rows(fn, n_devices, args, row_mask, *, lanes, **static):
@@ -117,7 +119,7 @@ def map_rows(fn, n_devices, args, row_mask, *, lanes, **static):
                   for i in range(0, m, lanes)]
         outs = run_blocks(lambda b: fn(*b, **static), blocks)
         return jax.tree.map(lambda *a: np.concatenate(a)[:n], *outs)
-    devices = jax.devices()[:n_devices]
+    devices = jax.local_devices()[:n_devices]
     outs = []
     for b, i in enumerate(range(0, m, lanes)):
         block = tuple(jax.tree.map(lambda a: a[i:i + lanes], a) if r else a for a, r in zip(args, row_mask))

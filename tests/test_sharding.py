@@ -103,23 +103,42 @@ def _free_port():
 
 
 def test_batch_across_two_processes_with_jax_distributed(tmp_path):
+    """docs/scaling.md's recipe on 2 processes x 2 local devices: each process's share, unsharded and with
+    ``shard=True`` (its own devices only), equals the one-process batch bit for bit -- twice over one cache
+    directory, so the second pair runs the solve kernel loaded from jshape's executable store (D78), onto each
+    process's own device (before D92 both loaded it onto process 0's device: process 1's answer could not be read
+    back and process 0 timed out in the gather)."""
+    import json
+
     out = tmp_path / "gathered.npy"
-    port = str(_free_port())
     script = str(HERE / "helpers" / "distributed_solve.py")
-    procs = [subprocess.Popen([sys.executable, script, str(i), port, str(out)], stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True, env=_env()) for i in range(2)]
-    for p in procs:
-        _, err = p.communicate(timeout=600)
-        assert p.returncode == 0, err[-3000:]
-    gathered = np.load(out)  # [process, element, times + amplitudes]
+    env = _env(XLA_FLAGS="--xla_force_host_platform_device_count=2", JSHAPE_CACHE_DIR=str(tmp_path / "cache"))
+    for off in ("JSHAPE_NO_CACHE", "JAX_COMPILATION_CACHE_DIR"):  # the store needs jshape's own directory
+        env.pop(off, None)
+
+    def pair():
+        port = str(_free_port())
+        procs = [subprocess.Popen([sys.executable, script, str(i), port, str(out)], stdout=subprocess.PIPE,
+                                  stderr=subprocess.PIPE, text=True, env=env) for i in range(2)]
+        for p in procs:
+            _, err = p.communicate(timeout=600)
+            assert p.returncode == 0, err[-3000:]
+        stats = [json.loads(Path(f"{out}.stats{i}.json").read_text()) for i in range(2)]
+        return np.load(out), stats  # [process, unsharded / sharded, element, times + amplitudes]
+
     import jshape  # noqa: F401
     from jshape.design import solve_batch
 
     zetas = np.linspace(0.0, 0.3, 32)
     whole = solve_batch("ei", 1.0, zetas, 0.07, ladder=False)
     ref = np.concatenate([np.asarray(whole.times), np.asarray(whole.amplitudes)], 1)
-    for pid in range(2):
-        np.testing.assert_array_equal(gathered[pid], ref[pid::2])
+    for k in range(2):
+        gathered, stats = pair()
+        for pid in range(2):
+            for sharded in range(2):
+                np.testing.assert_array_equal(gathered[pid, sharded], ref[pid::2])
+        if k:  # the second pair: every process loaded the store's executable, none compiled one again
+            assert all(s["loads"] >= 1 and s["stored"] == 0 for s in stats), stats
 
 
 def test_shard_beyond_the_device_count_is_a_clear_error():

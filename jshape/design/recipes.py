@@ -959,9 +959,9 @@ def solve_batch(name, omega, zetas, vtols=0.05, *, steps=None, on_fail="raise", 
     correct all of them in vmapped Newton passes of 64 lanes (elements that fail there fall back to their
     own continuation path, except those beyond the node where the ladder's own path failed: the branch
     ends there); ``ladder=False`` always uses per-element continuation.
-    ``shard``: False (default), True (all devices) or a device count: the per-element continuation runs
-    16 lanes on each device at once (``jax.shard_map`` over a 1-d mesh; the ladder is not used), with
-    results identical to one device's (docs/decisions.md D19).
+    ``shard``: False (default), True (all of this process's devices) or a device count: the per-element
+    continuation runs 16 lanes on each device at once (``jax.shard_map`` over a 1-d mesh; the ladder is not
+    used), with results identical to one device's (docs/decisions.md D19).
     """
     fam = FAMILIES[_canonical(name)]
     _check_inputs(fam, omega, zetas, vtols, None)
