@@ -1,4 +1,5 @@
 import os
+from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
@@ -21,3 +22,22 @@ def numpy_vibration(amplitudes, times, omega, zeta):
     C = np.sum(A * np.exp(zeta * omega * t) * np.cos(wd * t))
     S = np.sum(A * np.exp(zeta * omega * t) * np.sin(wd * t))
     return np.exp(-zeta * omega * t.max()) * np.hypot(C, S) / abs(A.sum())
+
+
+@pytest.fixture
+def subprocess_cache_dir(request, tmp_path):
+    """A ``JSHAPE_CACHE_DIR`` for a test's child processes whose executable store (D78) starts empty but whose JAX
+    entries outlive the run: a folder of its own inside the suite's jshape cache directory, so a later run of the
+    suite reads what this one compiled (the children's device layouts -- 4 forced devices, 2 processes -- share no
+    entry with the workers').  Without a jshape-configured cache (``JSHAPE_NO_CACHE``, the user's own JAX cache) a
+    fresh temporary folder.  JAX's bounded cache of the parent only scans its own top level, so the folder is
+    bounded by the children's own cache (jshape configures the same 2 GiB bound there)."""
+    import shutil
+
+    from jshape import _cache, _executables
+
+    if _cache.OWN_DIR is None:
+        return tmp_path / "cache"
+    folder = Path(_cache.OWN_DIR) / "jshape-tests" / request.node.name
+    shutil.rmtree(folder / _executables.SUBDIR, ignore_errors=True)
+    return folder

@@ -71,7 +71,7 @@ def test_solve_batch_sharded_over_four_devices_is_bit_identical():
     assert p.returncode == 0 and "OK" in p.stdout, p.stderr[-3000:]
 
 
-def test_commands_and_front_search_sharded_over_four_devices_are_bit_identical(tmp_path):
+def test_commands_and_front_search_sharded_over_four_devices_are_bit_identical(subprocess_cache_dir):
     """Sharded equals one device bit for bit, for the command search and the front's gradient search; and the
     command search's stored executable (D78) serves a multi-device process: the first process compiles it once
     for the first device and runs the second device's block on the same executable loaded onto that device
@@ -80,7 +80,7 @@ def test_commands_and_front_search_sharded_over_four_devices_are_bit_identical(t
     import json
 
     def run(what):
-        env = _env(XLA_FLAGS="--xla_force_host_platform_device_count=4", JSHAPE_CACHE_DIR=str(tmp_path))
+        env = _env(XLA_FLAGS="--xla_force_host_platform_device_count=4", JSHAPE_CACHE_DIR=str(subprocess_cache_dir))
         for off in ("JSHAPE_NO_CACHE", "JAX_COMPILATION_CACHE_DIR"):  # the store needs jshape's own directory
             env.pop(off, None)
         p = subprocess.run([sys.executable, "-c", COMMANDS_AND_FRONTS, what], capture_output=True, text=True,
@@ -102,7 +102,7 @@ def _free_port():
         return s.getsockname()[1]
 
 
-def test_batch_across_two_processes_with_jax_distributed(tmp_path):
+def test_batch_across_two_processes_with_jax_distributed(tmp_path, subprocess_cache_dir):
     """docs/scaling.md's recipe on 2 processes x 2 local devices: each process's share, unsharded and with
     ``shard=True`` (its own devices only), equals the one-process batch bit for bit -- twice over one cache
     directory, so the second pair runs the solve kernel loaded from jshape's executable store (D78), onto each
@@ -112,7 +112,7 @@ def test_batch_across_two_processes_with_jax_distributed(tmp_path):
 
     out = tmp_path / "gathered.npy"
     script = str(HERE / "helpers" / "distributed_solve.py")
-    env = _env(XLA_FLAGS="--xla_force_host_platform_device_count=2", JSHAPE_CACHE_DIR=str(tmp_path / "cache"))
+    env = _env(XLA_FLAGS="--xla_force_host_platform_device_count=2", JSHAPE_CACHE_DIR=str(subprocess_cache_dir))
     for off in ("JSHAPE_NO_CACHE", "JAX_COMPILATION_CACHE_DIR"):  # the store needs jshape's own directory
         env.pop(off, None)
 
