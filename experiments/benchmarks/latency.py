@@ -13,6 +13,11 @@ one day).  *cold* = an empty cache directory (``JSHAPE_CACHE_DIR``), *warm* = th
 ``--repeat`` runs).  The one-off table's SciPy baseline runs right after each warm jshape table, paired the same
 way.
 
+The test suite row runs the README's test command (``python -m pytest -q -n auto``) twice over one fresh cache
+directory -- *cold*, then *warm* -- with a small plugin (``_suite_split.py``) that sums each worker's tracing,
+lowering, compilation, cache reads and store loads; it takes ~10 minutes on 2 cores (``--tasks`` without
+``suite`` skips it).
+
     python experiments/benchmarks/latency.py                 # every task, writes docs/results/benchmark_latency.md
     python experiments/benchmarks/latency.py --tasks solve   # a subset
 """
@@ -134,6 +139,28 @@ TASKS = {
               "design.solve_batch('ei', 1.0, np.linspace(0.0, 0.3, 301), 0.05)", None),
 }
 COLD_TARGETS = {"import": "1.1", "solve": "3", "front": "5", "command": "5", "readme": "8", "table": None}
+#: The suite's target (issue 9's table: warm cache, seconds on 2 cores; no cold target).
+SUITE_TARGET_S = 180.0
+SUITE_CMD = [sys.executable, "-m", "pytest", "-q", "-n", "auto", "-p", "no:cacheprovider", "-p", "_suite_split"]
+
+
+def run_suite(env):
+    """The README's test command in a fresh process tree: wall, the pytest summary line, and the workers'
+    summed split (worker-seconds; ``other`` = the rest of their wall: execution, Python, subprocess checks)."""
+    with tempfile.TemporaryDirectory() as split:
+        here = str(Path(__file__).resolve().parent)
+        env = dict(env, JSHAPE_SUITE_SPLIT_DIR=split,
+                   PYTHONPATH=os.pathsep.join(p for p in (here, env.get("PYTHONPATH", "")) if p))
+        t0 = time.perf_counter()
+        p = subprocess.run(SUITE_CMD, env=env, capture_output=True, text=True, timeout=3600, cwd=str(ROOT))
+        wall = time.perf_counter() - t0
+        summary = (p.stdout.strip().splitlines() or ["(no output)"])[-1]
+        if p.returncode != 0:
+            raise RuntimeError(f"the suite failed: {summary}\n{p.stdout[-3000:]}")
+        workers = [json.loads(f.read_text()) for f in Path(split).glob("*.json")]
+    out = {k: sum(w[k] for w in workers) for k in ("trace", "lower", "compile", "load", "wall")}
+    out["other"] = out["wall"] - sum(out[k] for k in ("trace", "lower", "compile", "load"))
+    return dict(out, elapsed=wall, workers=len(workers), summary=summary)
 
 
 def run_child(code, env, timeout=900):
@@ -185,7 +212,7 @@ def ml_dtypes_import(env):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--tasks", nargs="*", default=list(TASKS))
+    ap.add_argument("--tasks", nargs="*", default=list(TASKS) + ["suite"])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--out", default=str(OUT))
     args = ap.parse_args(argv)
@@ -208,6 +235,8 @@ def main(argv=None):
     emit(head)
     results, scipy = {}, []
     for name in args.tasks:
+        if name == "suite":
+            continue
         label, code, target = TASKS[name]
         if name == "readme":
             code = readme_code()
@@ -238,6 +267,19 @@ def main(argv=None):
              f"{len(scipy)}); jshape warm {results['table']['warm']['wall']:.2f} s; pair by pair "
              f"{statistics.median(r['ratio'] for r in scipy):.2f}x the fsolve loop (target <= 2x), cold "
              f"{results['table']['cold']['wall']:.2f} s; fsolve solved {min(r['ok'] for r in scipy)} of 301")
+    if "suite" in args.tasks:
+        emit()
+        with tempfile.TemporaryDirectory() as cache:
+            env = dict(base_env, JSHAPE_CACHE_DIR=cache, MPLBACKEND="Agg")
+            for tag in ("cold", "warm"):
+                r = run_suite(env)
+                verdict = ("-" if tag == "cold" else
+                           f"target <= {SUITE_TARGET_S:.0f} s: {'met' if r['elapsed'] <= SUITE_TARGET_S else 'missed'}")
+                emit(f"the test suite (`pytest -q -n auto`), {tag} cache: {r['elapsed']:.1f} s ({verdict}); "
+                     f"{r['summary']}")
+                emit(f"    {r['workers']} workers, worker-seconds: trace {r['trace']:.1f}, lower {r['lower']:.1f}, "
+                     f"compile or cache read {r['compile']:.1f}, store loads {r['load']:.1f}, other {r['other']:.1f} "
+                     f"(execution, Python, subprocess checks) of {r['wall']:.1f}")
     emit()
     emit(f"load average {os.getloadavg()[0]:.1f} at the end")
     if args.out:

@@ -660,6 +660,14 @@ def kkt_residual(km, y, data, ctx):
     return jnp.concatenate(rows)
 
 
+#: :func:`kkt_residual` as one jitted function: the KKT Newton evaluates it five times (the multipliers' start and
+#: its Jacobian, the LM's first residual, Jacobian and trial steps); traced once at the system's shapes, its jaxpr
+#: is then reused and only transformed (JVP, vmap) instead of traced again -- the Newton traces and lowers in
+#: 0.30 s instead of 0.81 s (the tutorial's two-mode problem, D93), the same program for XLA once its calls are
+#: inlined.
+_kkt_residual = jax.jit(kkt_residual)
+
+
 def _initial_multipliers(km, y, data, ctx):
     """Least-squares multipliers for the stationarity rows at the primal point of ``y``."""
     N, T = data.act.shape[0], data.touch_act.shape[0]
@@ -667,7 +675,7 @@ def _initial_multipliers(km, y, data, ctx):
     x, lam0 = y[:n_primal], y[n_primal:]
 
     def station(lam):
-        r = kkt_residual(km, jnp.concatenate([x, lam]), data, ctx)
+        r = _kkt_residual(km, jnp.concatenate([x, lam]), data, ctx)
         return jnp.concatenate([r[: 2 * N], r[2 * N + T: 2 * N + T + 1]])
 
     A = jax.jacfwd(station)(jnp.zeros_like(lam0))
@@ -695,7 +703,7 @@ def _kkt_newton_fn(km, y0, data, ctx, max_iter=400):
     from .solver import lm_solve
 
     y0 = _initial_multipliers(km, y0, data, ctx)
-    y, res, it = lm_solve(lambda y: kkt_residual(km, y, data, ctx), y0, max_iter, tol=1e-15, tol_stall=1e-13)
+    y, res, it = lm_solve(lambda y: _kkt_residual(km, y, data, ctx), y0, max_iter, tol=1e-15, tol_stall=1e-13)
     return y, res, it
 
 

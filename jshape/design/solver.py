@@ -467,6 +467,14 @@ def _select(problem, X, ctx, iters):
     return X[best], iters[best], jnp.sum(valid)
 
 
+@functools.lru_cache(maxsize=64)
+def _residual_of(problem):
+    """``problem.residual`` as one jitted function (problems are hashable, static): the LM evaluates it at its
+    start, under ``jacfwd`` and at every trial step, and traced once its jaxpr is reused and only transformed
+    instead of traced again (D93)."""
+    return jax.jit(problem.residual)
+
+
 #: Backend optimisation level 0 for the Newton/LM kernels: ~30-40 % faster compilation at the same run time
 #: (their cost is the while loops, not the arithmetic; measured on the EI kernel, see jshape.design.recipes),
 #: with the legacy fusion emitters where measured (jshape._xla, D76).
@@ -476,7 +484,8 @@ FAST_COMPILE = _xla.FAST_COMPILE
 @functools.partial(jax.jit, static_argnames=("problem", "max_iter"), compiler_options=FAST_COMPILE)
 def _solve_square(problem, X0, ctx, omega, max_iter=60):
     """Newton/LM from every seed (vmap), minimum-duration valid root, IFT polish."""
-    X, _, iters = jax.vmap(lambda x0: lm_solve(lambda y: problem.residual(y, ctx), x0, max_iter))(X0)
+    F = _residual_of(problem)
+    X, _, iters = jax.vmap(lambda x0: lm_solve(lambda y: F(y, ctx), x0, max_iter))(X0)
     x, it, n_valid = _select(problem, X, ctx, iters)
     x = _implicit(problem, x, ctx)
     return _result(problem, x, ctx, omega, it, n_valid)
@@ -727,7 +736,8 @@ def _with_bound(res, relaxed):
 @functools.partial(jax.jit, static_argnames=("problem", "max_iter"), compiler_options=FAST_COMPILE)
 def _square_batch(problem, X0, ctx, max_iter=60):
     """Newton/LM from every seed (vmap): roots, their validity and durations (no selection)."""
-    X, _, iters = jax.vmap(lambda x0: lm_solve(lambda y: problem.residual(y, ctx), x0, max_iter))(X0)
+    F = _residual_of(problem)
+    X, _, iters = jax.vmap(lambda x0: lm_solve(lambda y: F(y, ctx), x0, max_iter))(X0)
     valid = jax.vmap(lambda x: _valid(problem, x, ctx))(X)
     dur = jax.vmap(lambda x: problem.objective(problem.unpack(x), ctx))(X)
     return X, valid, dur, iters
