@@ -174,13 +174,15 @@ def test_two_processes_share_one_directory_at_once(tmp_path):
 # event just before the program's compile event).
 GRAD_CHILD = r"""
 import json, jax
-events = []
+events, saved = [], []
 def listen(event, duration, **kw):
-    if event.endswith("cache_retrieval_time_sec"):
-        events.append(("hit", None, duration))
+    if event.endswith("compile_time_saved_sec"):  # a read: what the program's compile took, less the read
+        saved.append(duration)
+    elif event.endswith("cache_retrieval_time_sec"):
+        events.append(("hit", None, duration + (saved.pop() if saved else 0.0)))
     elif event.endswith("backend_compile_duration"):
         hit = bool(events) and events[-1][0] == "hit"
-        events.append(("program", str(kw.get("fun_name")), duration, hit))
+        events.append(("program", str(kw.get("fun_name")), events[-1][2] if hit else duration, hit))
 jax.monitoring.register_event_duration_secs_listener(listen)
 import jshape
 from jshape import design
@@ -191,27 +193,26 @@ print("CHILD " + json.dumps({"grad": float(g).hex(), "programs": [e[1:] for e in
 """
 
 
-def test_a_traced_entrys_derivative_program_comes_from_the_cache_in_a_later_process(tmp_path):
+def test_a_traced_entrys_derivative_program_comes_from_the_cache_in_a_later_process(subprocess_cache_dir):
     """A program holding a host callback never comes back from JAX's persistent cache (its key changes in every
     process), so the traced entries keep the callback in a small program of its own and the implicit derivatives
-    in another (``_exported.jit_per_request``, D89): every program the first process compiled for a while
-    (>= 0.3 s) is read from the cache by the second, with the same gradient bits.  Before D89 the search and the
-    derivatives were one program, compiled again (~3 s) in every process; before D90 the small programs (< 0.05 s)
-    were compiled again too."""
+    in another (``_exported.jit_per_request``, D89): a later process reads every program but the search's from
+    the cache -- the derivatives' among them, whose compile took >= 0.3 s -- with the same gradient bits.  Before
+    D89 the search and the derivatives were one program, compiled again (~3 s) in every process; before D90 the
+    small programs (< 0.05 s) were compiled again too.  (The directory outlives the run: in a later run of the
+    suite the first child reads too, and the second's reads are what is checked.)"""
     def run():
         p = subprocess.run([sys.executable, "-c", GRAD_CHILD], capture_output=True, text=True, timeout=600,
-                           env=_env(JSHAPE_CACHE_DIR=str(tmp_path)))
+                           env=_env(JSHAPE_CACHE_DIR=str(subprocess_cache_dir)))
         assert p.returncode == 0, p.stderr[-3000:]
         return _parse(p.stdout)
 
     first, second = run(), run()
     assert first["grad"] == second["grad"]
-    big = {name for name, seconds, hit in first["programs"] if not hit and seconds >= 0.3}
     missed = {name for name, _, hit in second["programs"] if not hit}
-    assert big, first["programs"]
-    assert not big & missed, (big & missed, second["programs"])
-    assert any(hit for name, _, hit in second["programs"] if name in big)
+    # a program that took a while to compile is read back (its compile time, as JAX stored it beside the entry)
+    assert any(hit and seconds >= 0.3 for _, seconds, hit in second["programs"]), second["programs"]
     # D90: every program is cached, the 5-30 ms ones too -- all but the search's, which is never written (it could
     # not be read back)
     assert missed == {"jit(search)"}, second["programs"]
-    assert not [f for f in os.listdir(tmp_path) if f.startswith("jit_search")]
+    assert not [f for f in os.listdir(subprocess_cache_dir) if f.startswith("jit_search")]
