@@ -886,9 +886,10 @@ def optimize_commands(durations, omega, zeta=0.0, vtol=0.05, kind="symmetric", m
 
     Under ``jax.jit`` / ``vmap`` / ``grad`` / ``jacfwd`` in ``omega``, ``zeta`` or ``vtol`` it returns the
     scores instead (array [len(durations)], the insensitivity of kind ``kind`` of each chosen layout; see
-    :func:`optimize_command`).  ``shard``: False (default), True (all devices) or a device count: the rows
-    (durations x counts x starts), in blocks of 32, are spread over the devices (:func:`jshape._sharding.map_rows`,
-    dispatched at once), with results bit-identical to one device's; ignored under tracing.
+    :func:`optimize_command`).  ``shard``: False (default), True (all of this process's devices) or a device
+    count: the rows (durations x counts x starts), in blocks of 32, are spread over the devices
+    (:func:`jshape._sharding.map_rows`, dispatched at once), with results bit-identical to one device's; ignored
+    under tracing.
     """
     on_fail = _resolve_on_fail(on_fail, warn)
     if _v.is_traced(durations):

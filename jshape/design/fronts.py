@@ -737,9 +737,9 @@ def pareto_front(family, durations=None, vtol=0.05, kind="symmetric", *, zeta=0.
         is not certified within 1 % of its bound.
 
     ``shard``
-        False (default), True (all devices) or a device count: the gradient search's batches (durations x
-        counts x starts) are split over the devices, with results bit-identical to one device's
-        (:func:`jshape._sharding.map_rows`); the band LPs run on the host, one duration after another.
+        False (default), True (all of this process's devices) or a device count: the gradient search's
+        batches (durations x counts x starts) are split over the devices, with results bit-identical to one
+        device's (:func:`jshape._sharding.map_rows`); the band LPs run on the host, one duration after another.
         Ignored under tracing.
 
     Returns a :class:`Front`.  For UM shapers the bound is that of the convex
