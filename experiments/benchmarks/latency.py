@@ -229,6 +229,9 @@ def main(argv=None):
     emit(f"L0 = {L0:.2f} s (median of 5 fresh `{L0_CODE}`); load average {load0:.1f} at start")
     version, seconds = ml_dtypes_import(base_env)
     emit(f"ml_dtypes {version}: its import takes {seconds:.3f} s of that (0.7.0 took ~1 s, docs/decisions.md D60)")
+    emit("bytecode: " + ("not written (PYTHONDONTWRITEBYTECODE set: every process compiles jshape's and the tests' "
+                         "sources)" if os.environ.get("PYTHONDONTWRITEBYTECODE") else
+                         "written and reused (__pycache__, as a user's Python does)"))
     emit()
     head = (f"{'task':44s} {'cache':5s} {'wall':>6s} {'xL0':>5s} {'target':>7s} {'import':>6s} {'trace':>6s} "
             f"{'lower':>6s} {'compile':>7s} {'load':>5s} {'run':>6s}")
