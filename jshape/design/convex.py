@@ -1241,7 +1241,7 @@ def solve_min_duration(problem, ctx, blocks, *, progress=None):
         if prox > 0:  # a point of a degenerate optimal face: report the plain problem's KKT residual honestly
             data0 = dataclasses.replace(st["data"], prox=np.asarray(0.0))
             km = kernel_model(problem, blocks)
-            st["kkt"] = float(np.max(np.abs(np.asarray(kkt_residual(km, jnp.asarray(st["y"]), data0, ctx)))))
+            st["kkt"] = float(np.max(np.abs(np.asarray(_kkt_residual(km, jnp.asarray(st["y"]), data0, ctx)))))
             how = (f"degenerate optimum (the KKT system of min D has no isolated solution on this support): a "
                    f"proximal term (weight {prox:g}) picked a feasible point of the optimal face; stationarity "
                    f"residual of the plain problem {st['kkt']:.1e}; optimal within the certified gap")
@@ -1408,4 +1408,4 @@ def implicit_solution(km, y, data, ctx, valid=None):
         bad = ~(jnp.max(jnp.abs(probe - 1.0)) <= _TANGENT_TOL)
         return jnp.linalg.solve(jnp.where(bad, eye, J), rhs) * jnp.where(bad, jnp.nan, 1.0)
 
-    return jax.lax.custom_root(lambda v: kkt_residual(km, v, data, ctx), y, solve, tangent_solve)
+    return jax.lax.custom_root(lambda v: _kkt_residual(km, v, data, ctx), y, solve, tangent_solve)
