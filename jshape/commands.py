@@ -37,6 +37,29 @@ class _Command:
 
 
 # ---------------------------------------------------------------- numerics
+def _eager_jit(fun=None, *, static_argnames=()):
+    """jit for eager calls, inline under an outer trace.
+
+    Called eagerly, the kernel runs as one compiled program (one compilation per shape instead of one per
+    primitive).  Called with tracers (inside a user's jit / vmap / grad, or the optimiser's kernels) it is plain
+    Python, so the outer trace sees its primitives directly: no nested jit equations for vmap / grad / scan to
+    transform one by one (issue 9: ~100 nested wrappers under three vmaps and value_and_grad cost seconds of
+    tracing).
+    """
+    if fun is None:
+        return functools.partial(_eager_jit, static_argnames=static_argnames)
+    jitted = jax.jit(fun, static_argnames=static_argnames)
+
+    @functools.wraps(fun)
+    def call(*args, **kwargs):
+        if _v.is_traced((args, kwargs)):
+            return fun(*args, **kwargs)
+        return jitted(*args, **kwargs)
+
+    call.jitted = jitted
+    return call
+
+
 def _sin_over(R, u, xp=jnp):
     """sin(R u)/R, finite at R = 0."""
     return u * xp.sinc(R * u / xp.pi)
@@ -49,6 +72,15 @@ def _one_minus_cos_over(R, u, xp=jnp):
 
 def _as_float(x):
     return jnp.asarray(x, dtype=float)
+
+
+def _exact(fn, *values):
+    """``fn(xp, *values)`` for a property made of correctly rounded operations (indexing, one add or product):
+    on the host for concrete values, as a JAX array (the same bits without an eager program per operation,
+    D94), in jax.numpy for traced ones."""
+    if _v.is_traced(values):
+        return fn(jnp, *(jnp.asarray(v, dtype=float) for v in values))
+    return jax.device_put(np.asarray(fn(np, *(np.asarray(v, dtype=float) for v in values))))
 
 
 def _check_fields(obj, finite=(), positive=(), same_length=()):
@@ -78,17 +110,21 @@ class Step(_Command):
 
     @property
     def duration(self):
-        return jnp.zeros_like(_as_float(self.distance))
+        return _exact(lambda xp, L: xp.zeros_like(L), self.distance)
 
+    @_eager_jit
     def transform(self, lam):
         return self.distance * jnp.ones_like(lam)
 
+    @_eager_jit
     def position(self, t):
         return self.distance * (_as_float(t) >= 0)
 
+    @_eager_jit
     def velocity(self, t):
         return jnp.zeros_like(_as_float(t))
 
+    @_eager_jit
     def acceleration(self, t):
         return jnp.zeros_like(_as_float(t))
 
@@ -103,17 +139,21 @@ class Ramp(_Command):
     def __post_init__(self):
         _check_fields(self, finite=("distance",), positive=("duration",))
 
+    @_eager_jit
     def transform(self, lam):
         return self.distance * phi1(lam * self.duration)
 
+    @_eager_jit
     def position(self, t):
         t = _as_float(t)
         return self.distance * jnp.clip(t / self.duration, 0.0, 1.0)
 
+    @_eager_jit
     def velocity(self, t):
         t = _as_float(t)
         return jnp.where((t >= 0) & (t < self.duration), self.distance / self.duration, 0.0)
 
+    @_eager_jit
     def acceleration(self, t):
         return jnp.zeros_like(_as_float(t))
 
@@ -137,11 +177,13 @@ class Trapezoid(_Command):
     def peak_velocity(self):
         return self.distance / (self.duration - self.accel_time)
 
+    @_eager_jit
     def transform(self, lam):
         # v = a_max * (ramp up, cruise, ramp down); integrating by parts,
         # P = -(1/lam) int a e^{lam s} ds = L phi1(lam ta) phi1(lam (d - ta)).
         return self.distance * phi1(lam * self.accel_time) * phi1(lam * (self.duration - self.accel_time))
 
+    @_eager_jit
     def velocity(self, t):
         t = _as_float(t)
         ta, d, vmax = self.accel_time, self.duration, self.peak_velocity
@@ -149,6 +191,7 @@ class Trapezoid(_Command):
         down = jnp.clip((d - t) / ta, 0.0, 1.0)
         return vmax * jnp.minimum(up, down) * ((t >= 0) & (t <= d))
 
+    @_eager_jit
     def position(self, t):
         t = _as_float(t)
         ta, d, vmax = self.accel_time, self.duration, self.peak_velocity
@@ -159,6 +202,7 @@ class Trapezoid(_Command):
         dec = vmax * r - 0.5 * vmax / ta * r**2
         return acc + cruise + dec
 
+    @_eager_jit
     def acceleration(self, t):
         t = _as_float(t)
         ta, d, a = self.accel_time, self.duration, self.peak_velocity / self.accel_time
@@ -184,12 +228,13 @@ class Shaped(_Command):
 
     @property
     def duration(self):
-        return self.base.duration + self.shaper.duration
+        return _exact(lambda xp, a, b: a + b, self.base.duration, self.shaper.duration)
 
     @property
     def distance(self):
-        return self.base.distance * self.shaper.distance
+        return _exact(lambda xp, a, b: a * b, self.base.distance, self.shaper.distance)
 
+    @_eager_jit
     def transform(self, lam):
         return self.base.transform(lam) * self.shaper.transform(lam)
 
@@ -198,12 +243,15 @@ class Shaped(_Command):
         vals = f(t[..., None] - self.shaper.times)
         return jnp.sum(self.shaper.amplitudes * vals, axis=-1)
 
+    @_eager_jit
     def position(self, t):
         return self._sum(self.base.position, t)
 
+    @_eager_jit
     def velocity(self, t):
         return self._sum(self.base.velocity, t)
 
+    @_eager_jit
     def acceleration(self, t):
         return self._sum(self.base.acceleration, t)
 
@@ -234,7 +282,7 @@ class TrigSegments(_Command):
 
     @property
     def duration(self):
-        return self.starts[..., -1] + self.durations[..., -1]
+        return _exact(lambda xp, s, d: s[..., -1] + d[..., -1], self.starts, self.durations)
 
     def _segment_distance(self):
         """Per-segment distances and their namespace (NumPy for concrete fields, D57)."""
@@ -252,6 +300,7 @@ class TrigSegments(_Command):
         dist, xp = self._segment_distance()
         return jnp.asarray(xp.sum(dist, axis=-1))
 
+    @_eager_jit
     def transform(self, lam):
         """P(lam) = sum_k e^{lam s_k} int_0^d_k v_k(u) e^{lam u} du in closed form: c0 d phi1(lam d) and the
         cos/sin parts from d phi1((lam +- iR) d).  The three phi1 share Re(lam) d
@@ -271,6 +320,7 @@ class TrigSegments(_Command):
         inside = (u >= 0) & (u < self.durations)
         return jnp.clip(u, 0.0, self.durations), inside, u
 
+    @_eager_jit
     def position(self, t):
         # Finished segments contribute their whole distance, future ones zero.
         uc, _, _ = self._local(t)
@@ -278,12 +328,14 @@ class TrigSegments(_Command):
         y = self.c0 * uc + self.c1 * _sin_over(R, uc) + self.c2 * _one_minus_cos_over(R, uc)
         return jnp.sum(y, axis=-1)
 
+    @_eager_jit
     def velocity(self, t):
         uc, inside, _ = self._local(t)
         R = self.rates
         v = self.c0 + self.c1 * jnp.cos(R * uc) + self.c2 * jnp.sin(R * uc)
         return jnp.sum(jnp.where(inside, v, 0.0), axis=-1)
 
+    @_eager_jit
     def acceleration(self, t):
         uc, inside, _ = self._local(t)
         R = self.rates
@@ -477,34 +529,6 @@ def sample(command, dt=None, t_end=None, n=None):
 # acceleration, overshoot) come from closed forms: every CPRVPR-form segment
 # spans exactly one period of its rate R_k = 2 pi / d_k, so its velocity
 # c0 + rho cos(R u - phi) attains c0 +- rho and its acceleration +- R rho.
-
-import functools  # noqa: E402
-
-import numpy as np  # noqa: E402  (Python-layer validation only)
-
-
-def _eager_jit(fun=None, *, static_argnames=()):
-    """jit for eager calls, inline under an outer trace.
-
-    Called eagerly, the kernel runs as one compiled program (one compilation per shape instead of one per
-    primitive).  Called with tracers (inside a user's jit / vmap / grad, or the optimiser's kernels) it is plain
-    Python, so the outer trace sees its primitives directly: no nested jit equations for vmap / grad / scan to
-    transform one by one (issue 9: ~100 nested wrappers under three vmaps and value_and_grad cost seconds of
-    tracing).
-    """
-    if fun is None:
-        return functools.partial(_eager_jit, static_argnames=static_argnames)
-    jitted = jax.jit(fun, static_argnames=static_argnames)
-
-    @functools.wraps(fun)
-    def call(*args, **kwargs):
-        if _v.is_traced((args, kwargs)):
-            return fun(*args, **kwargs)
-        return jitted(*args, **kwargs)
-
-    call.jitted = jitted
-    return call
-
 
 
 def _safe_hypot(a, b):

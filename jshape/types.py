@@ -136,7 +136,9 @@ class Shaper:
     @property
     def duration(self):
         """Time of the last impulse (the shaper's delay), eq. 2.9."""
-        return jnp.max(self.times, axis=-1)
+        if isinstance(self.times, jax.core.Tracer):
+            return jnp.max(self.times, axis=-1)
+        return jax.device_put(np.max(np.asarray(self.times, dtype=float), axis=-1))  # no eager program (D94)
 
     @property
     def distance(self):

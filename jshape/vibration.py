@@ -70,8 +70,19 @@ def residual_vibration(x, omega, zeta=0.0):
     check_move(x)
     _v.check_positive("omega", omega)
     _v.check_zeta(zeta)
-    xp = _v.namespace(x, omega, zeta) if type(x) is Shaper else jnp  # a concrete shaper: on the host (D57)
-    return _v.device_arrays(_vibration_at_pole(x, pole(omega, zeta, xp), xp))[0]
+    if type(x) is Shaper:  # a concrete shaper: on the host (D57)
+        xp = _v.namespace(x, omega, zeta)
+        return _v.device_arrays(_vibration_at_pole(x, pole(omega, zeta, xp), xp))[0]
+    if _v.is_traced((x, omega, zeta)):
+        return _vibration_at_pole(x, pole(omega, zeta))
+    return _command_vibration(x, *_v.device_arrays(omega, zeta, dtype=float))
+
+
+@jax.jit
+def _command_vibration(x, omega, zeta):
+    """:func:`residual_vibration` of a concrete command as one program: called eagerly, its transform, the pole
+    and the decay would compile one small program per operation (39 for an M-CPRVPR; D94)."""
+    return _vibration_at_pole(x, pole(omega, zeta))
 
 
 @functools.partial(jax.jit, static_argnames=("chunk_size", "n_devices"))
@@ -172,8 +183,9 @@ def sensitivity_surface(x, omegas, zetas, *, chunk_size=65536, shard=False):
     _v.check_zeta(zetas, "zetas")
     chunk_size = _v.check_count("chunk_size", chunk_size)
     nd = resolve_devices(shard)
-    w = jnp.atleast_1d(jnp.asarray(omegas, dtype=float))
-    z = jnp.atleast_1d(jnp.asarray(zetas, dtype=float))
+    xp = _v.namespace(omegas, zetas)  # concrete grids on the host: no eager conversion programs (D94)
+    w = xp.atleast_1d(xp.asarray(omegas, dtype=float))
+    z = xp.atleast_1d(xp.asarray(zetas, dtype=float))
     if w.ndim != 1 or z.ndim != 1:
         raise ValueError(f"omegas and zetas must be 1-D: got shapes {w.shape} and {z.shape}")
     uniform = _uniform_grid(omegas) if (nd == 1 and isinstance(x, Shaper) and x.amplitudes.ndim == 1) else None
@@ -186,8 +198,8 @@ def sensitivity_surface(x, omegas, zetas, *, chunk_size=65536, shard=False):
         return _evaluate_uniform(x, uniform[0], uniform[1], z, n, block, zeta_batch)
     if nd == 1 and not _v.is_traced((x, omegas, zetas)):
         ww, zz = np.broadcast_arrays(np.asarray(w)[None, :], np.asarray(z)[:, None])
-        return jnp.asarray(_evaluate_host(x, ww.reshape(-1), zz.reshape(-1), chunk_size).reshape(ww.shape))
-    ww, zz = jnp.broadcast_arrays(w[None, :], z[:, None])
+        return _v.device_arrays(_evaluate_host(x, ww.reshape(-1), zz.reshape(-1), chunk_size).reshape(ww.shape))[0]
+    ww, zz = jnp.broadcast_arrays(jnp.asarray(w)[None, :], jnp.asarray(z)[:, None])
     chunk_size = min(chunk_size, -(-ww.size // nd))
     return _evaluate(x, ww.reshape(-1), zz.reshape(-1), chunk_size, nd).reshape(ww.shape)
 
@@ -195,7 +207,12 @@ def sensitivity_surface(x, omegas, zetas, *, chunk_size=65536, shard=False):
 def sensitivity_curve(x, omegas, zeta=0.0, *, chunk_size=65536, shard=False):
     """Residual vibration of ``x`` at each actual frequency in ``omegas`` (Fig. 2.5)."""
     _v.check_zeta(zeta)
-    return sensitivity_surface(x, omegas, jnp.atleast_1d(zeta), chunk_size=chunk_size, shard=shard)[0]
+    xp = _v.namespace(zeta)
+    surface = sensitivity_surface(x, omegas, xp.atleast_1d(xp.asarray(zeta, dtype=float)), chunk_size=chunk_size,
+                                  shard=shard)
+    if _v.is_traced((x, omegas, zeta)):
+        return surface[0]
+    return _v.device_arrays(np.asarray(surface)[0])[0]  # the row on the host: no eager slicing program (D94)
 
 
 def convolve(a, b):
@@ -207,9 +224,16 @@ def convolve(a, b):
     residual vibration of a convolution is the product of the factors'.
     """
     if isinstance(a, Shaper) and isinstance(b, Shaper):
-        amps = (a.amplitudes[..., :, None] * b.amplitudes[..., None, :]).reshape(*a.amplitudes.shape[:-1], -1)
-        times = (a.times[..., :, None] + b.times[..., None, :]).reshape(*a.times.shape[:-1], -1)
-        return Shaper(amps, times).sorted()
+        if _v.is_traced((a, b)):
+            amps = (a.amplitudes[..., :, None] * b.amplitudes[..., None, :]).reshape(*a.amplitudes.shape[:-1], -1)
+            times = (a.times[..., :, None] + b.times[..., None, :]).reshape(*a.times.shape[:-1], -1)
+            return Shaper(amps, times).sorted()
+        # concrete shapers on the host (D57, D94): the same products, sums and stable sort as the traced path
+        A1, A2, t1, t2 = (np.asarray(v, dtype=float) for v in (a.amplitudes, b.amplitudes, a.times, b.times))
+        amps = (A1[..., :, None] * A2[..., None, :]).reshape(*A1.shape[:-1], -1)
+        times = (t1[..., :, None] + t2[..., None, :]).reshape(*t1.shape[:-1], -1)
+        order = np.argsort(times, axis=-1, kind="stable")
+        return Shaper(*_v.device_arrays(np.take_along_axis(amps, order, -1), np.take_along_axis(times, order, -1)))
     # commands know how to be shaped (jshape.commands, a higher layer, provides ``shaped_by``)
     if isinstance(b, Shaper) and hasattr(a, "shaped_by"):
         return a.shaped_by(b)
