@@ -173,3 +173,35 @@ def test_bad_input():
         C.shaped(S.zv(1.0), base="trapezoid", duration=1.0, accel_time=0.8)
     with pytest.raises(ValueError, match="base"):
         C.shaped(S.zv(1.0), base="sine")
+
+
+def test_concrete_commands_evaluate_as_one_program_each_with_the_traced_values():
+    """D94: eager calls on a concrete command compile one program per method (not one per jax.numpy operation, 39
+    for a command's residual vibration before), a convolution of two concrete shapers none; the values equal the
+    same calls traced under jax.jit (the plain jax.numpy path) -- to round-off, and bit for bit for the
+    convolution (products, sums and a stable sort)."""
+    seen = []
+
+    def listen(event, duration, **kw):
+        if event.endswith("jaxpr_to_mlir_module_duration"):
+            seen.append(kw.get("fun_name"))
+
+    cmd = C.mcprvpr(0.1, 1.1, 4.789, 0.004, segments=7)  # a segment count and a grid no other test uses
+    t = np.linspace(0.0, 1.1, 37)
+    zv, zvd = S.zv(4.789, 0.004), S.zvd(3.1, 0.02)
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        V = jshape.residual_vibration(cmd, 5.1, 0.004)
+        y = cmd.position(t)
+        both = jshape.convolve(zv, zvd)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    assert len(seen) <= 3, seen
+    Vt = jax.jit(lambda c: jshape.residual_vibration(c, 5.1, 0.004))(cmd)
+    yt = jax.jit(lambda c, s: c.position(s))(cmd, t)
+    np.testing.assert_allclose(float(V), float(Vt), rtol=1e-13, atol=1e-16)
+    np.testing.assert_allclose(np.asarray(y), np.asarray(yt), rtol=0, atol=1e-15)
+    assert float(y[-1]) == pytest.approx(0.1, abs=1e-15) and 0.0 < float(V) < 0.05
+    bt = jax.jit(jshape.convolve)(zv, zvd)
+    np.testing.assert_array_equal(np.asarray(both.amplitudes), np.asarray(bt.amplitudes))
+    np.testing.assert_array_equal(np.asarray(both.times), np.asarray(bt.times))
