@@ -149,6 +149,9 @@ def _band(h, zc, kind):
     return c - h, c + h
 
 
+# jitted (traced once per signature, its jaxpr then transformed by grad and vmap instead of the Python running
+# again for every use in the search, D95); XLA inlines the calls
+@functools.partial(jax.jit, static_argnames=("family", "kind", "samples"))
 def _surrogate(theta, n_act, h, D, mu, zeta, vtol, family, kind, samples=_K_OPT):
     """Smooth surrogate of max_band V^2 / vtol^2: a log-sum-exp at temperature mu."""
     lo, hi = _band(h, theta[2], kind)
@@ -158,6 +161,7 @@ def _surrogate(theta, n_act, h, D, mu, zeta, vtol, family, kind, samples=_K_OPT)
     return mu * jax.scipy.special.logsumexp(g / mu)
 
 
+@functools.partial(jax.jit, static_argnames=("family", "kind"))
 def _max_v(theta, n_act, h, D, zeta, family, kind):
     lo, hi = _band(h, theta[2], kind)
     r = jnp.linspace(lo, hi, _DENSE)
@@ -185,10 +189,11 @@ def _optimise(theta0, n_act, h0, mu0, mu1, D, zeta, vtol, family, kind, n_out, n
     opt = optax.scale_by_lbfgs(memory_size=8)
     steps = jnp.asarray(_STEPS)
 
-    def minimise(theta, n_act, h, D, mu_of, iters):
-        def inner(c, i):
-            th, s, val = c
-            mu = mu_of(i)
+    @jax.jit  # one trace serves both solves below (the first's temperature ramp, the later ones' fixed mu; D95)
+    def minimise(theta, n_act, h, D, mu_a, mu_b, ramp, iters):
+        def inner(i, c):
+            th, s = c
+            mu = mu_a * (mu_b / mu_a) ** jnp.minimum(i / ramp, 1.0)  # mu_a -> mu_b over ``ramp`` steps
 
             def f(p):
                 v = _surrogate(p, n_act, h, D, mu, zeta, vtol, family, kind, samples)
@@ -203,14 +208,13 @@ def _optimise(theta0, n_act, h0, mu0, mu1, D, zeta, vtol, family, kind, n_out, n
             cur = f(th)
             better = vals[k] < cur
             th = jax.tree.map(lambda p, t: jnp.where(better, t[k], p), th, trial)
-            return (th, s, val), None
+            return th, s
 
-        (theta, _, _), _ = jax.lax.scan(inner, (theta, opt.init(theta), 0.0), jnp.arange(iters))
+        theta, _ = jax.lax.fori_loop(0, iters, inner, (theta, opt.init(theta)))
         return theta
 
     def one(theta0, n_act, h0, mu0, mu1, D):
-        sched = lambda i: mu0 * (mu1 / mu0) ** jnp.minimum(i / (0.7 * n_first), 1.0)  # noqa: E731
-        theta = minimise(theta0, n_act, h0, D, sched, n_first)
+        theta = minimise(theta0, n_act, h0, D, mu0, mu1, 0.7 * n_first, n_first)
         v = _max_v(theta, n_act, h0, D, zeta, family, kind)
         feas = v <= vtol
         init = (theta, h0, v, jnp.zeros(()), jnp.zeros(()), jnp.full((), jnp.inf),
@@ -224,7 +228,7 @@ def _optimise(theta0, n_act, h0, mu0, mu1, D, zeta, vtol, family, kind, n_out, n
             hn = jnp.exp(lh + (jnp.log(vtol * target) - lv) / slope)
             hn = jnp.clip(hn, 0.5 * h, 2.0 * h)
             hn = jnp.where(jnp.abs(hn - h) < 1e-12, h * 1.0001, hn)
-            theta_n = minimise(theta, n_act, hn, D, lambda i: mu1, n_in)
+            theta_n = minimise(theta, n_act, hn, D, mu1, mu1, 0.7 * n_first, n_in)  # (mu1 / mu1) ** x = 1: mu1
             vn = _max_v(theta_n, n_act, hn, D, zeta, family, kind)
             ok = (vn <= vtol) & (hn > hbest)
             best = jax.tree.map(lambda a, b: jnp.where(ok, a, b), theta_n, best)
@@ -251,6 +255,13 @@ def _exact(theta, n_act, D, zeta, vtol, family, kind):
     return jax.vmap(one)(theta, n_act, D)
 
 
+@functools.partial(jax.jit, static_argnames=("family", "kind"))
+def _exact_value(theta, n_act, D, omega, zeta, vtol, family, kind):
+    """The exact insensitivity of a parameterised shaper: jitted, so :func:`_polish` traces the band scan once and
+    transforms its jaxpr for the gradient and every trial step (D95)."""
+    return K.insensitivity_value(_build(family, theta, n_act, D), omega, zeta, vtol, _spec(kind))
+
+
 @functools.partial(jax.jit, static_argnames=("family", "kind", "steps"))
 def _polish(theta, n_act, D, zeta, vtol, family, kind, steps):
     """Ratchet on the exact insensitivity: gradient steps (IFT gradient) kept only if they improve it."""
@@ -258,7 +269,7 @@ def _polish(theta, n_act, D, zeta, vtol, family, kind, steps):
 
     def one(th, n, d):
         def f(p):
-            return K.insensitivity_value(_build(family, p, n, d), omega, zeta, vtol, _spec(kind))
+            return _exact_value(p, n, d, omega, zeta, vtol, family, kind)
 
         def body(carry, _):
             p, val, acc = carry
