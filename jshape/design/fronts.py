@@ -176,7 +176,7 @@ def _optimise(theta0, n_act, h0, mu0, mu1, D, zeta, vtol, family, kind, n_out, n
     Inner solve (fixed h): minimise the log-sum-exp surrogate of max V^2/vtol^2
     over ``samples`` band samples with L-BFGS -- optax's ``scale_by_lbfgs`` direction,
     the best of six fixed trial steps, kept only if it lowers the value (fixed
-    cost, no while loops under vmap).  The first solve (``n_first`` steps)
+    cost: a fixed step count, no data-dependent loop under vmap).  The first solve (``n_first`` steps)
     lowers the temperature geometrically from ``mu0`` to ``mu1``; the next
     ``n_out`` solves (``n_in`` steps each, warm-started) move h by a secant
     step on (log h, log max V) towards max V = vtol, the first one assuming
