@@ -74,15 +74,6 @@ def _as_float(x):
     return jnp.asarray(x, dtype=float)
 
 
-def _exact(fn, *values):
-    """``fn(xp, *values)`` for a property made of correctly rounded operations (indexing, one add or product):
-    on the host for concrete values, as a JAX array (the same bits without an eager program per operation,
-    D94), in jax.numpy for traced ones."""
-    if _v.is_traced(values):
-        return fn(jnp, *(jnp.asarray(v, dtype=float) for v in values))
-    return jax.device_put(np.asarray(fn(np, *(np.asarray(v, dtype=float) for v in values))))
-
-
 def _check_fields(obj, finite=(), positive=(), same_length=()):
     """Construction-time checks of a command's concrete fields (skipped for traced values; JAX's tree
     rebuilds skip them entirely, docs/decisions.md D50): ``ValueError`` naming the class and field."""
@@ -110,7 +101,7 @@ class Step(_Command):
 
     @property
     def duration(self):
-        return _exact(lambda xp, L: xp.zeros_like(L), self.distance)
+        return _v.in_namespace(lambda xp, L: xp.zeros_like(L), self.distance)
 
     @_eager_jit
     def transform(self, lam):
@@ -228,11 +219,11 @@ class Shaped(_Command):
 
     @property
     def duration(self):
-        return _exact(lambda xp, a, b: a + b, self.base.duration, self.shaper.duration)
+        return _v.in_namespace(lambda xp, a, b: a + b, self.base.duration, self.shaper.duration)
 
     @property
     def distance(self):
-        return _exact(lambda xp, a, b: a * b, self.base.distance, self.shaper.distance)
+        return _v.in_namespace(lambda xp, a, b: a * b, self.base.distance, self.shaper.distance)
 
     @_eager_jit
     def transform(self, lam):
@@ -282,7 +273,7 @@ class TrigSegments(_Command):
 
     @property
     def duration(self):
-        return _exact(lambda xp, s, d: s[..., -1] + d[..., -1], self.starts, self.durations)
+        return _v.in_namespace(lambda xp, s, d: s[..., -1] + d[..., -1], self.starts, self.durations)
 
     def _segment_distance(self):
         """Per-segment distances and their namespace (NumPy for concrete fields, D57)."""

@@ -24,6 +24,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import validation as _v
+
 
 def pytree_dataclass(cls=None, *, meta=(), checked=False):
     """Freeze ``cls`` as a dataclass and register it as a JAX pytree.
@@ -136,9 +138,7 @@ class Shaper:
     @property
     def duration(self):
         """Time of the last impulse (the shaper's delay), eq. 2.9."""
-        if isinstance(self.times, jax.core.Tracer):
-            return jnp.max(self.times, axis=-1)
-        return jax.device_put(np.max(np.asarray(self.times, dtype=float), axis=-1))  # no eager program (D94)
+        return _v.in_namespace(lambda xp, t: xp.max(t, axis=-1), self.times)  # concrete: no eager program (D94)
 
     @property
     def distance(self):

@@ -44,6 +44,16 @@ def device_arrays(*values, dtype=None):
     return tuple(jax.device_put(tuple(np.asarray(v, dtype=dtype) for v in values)))
 
 
+def in_namespace(fn, *values):
+    """``fn(xp, *values)`` in the values' :func:`namespace` (each value a float array of it), as a JAX array:
+    concrete values on the host, handed over by :func:`device_arrays` (no eager program per operation, D57, D94),
+    traced ones in jax.numpy.  For correctly rounded operations (indexing, max, one add or product) the bits are
+    those of the jax.numpy path."""
+    xp = namespace(*values)
+    out = fn(xp, *(xp.asarray(v, dtype=float) for v in values))
+    return device_arrays(out)[0]
+
+
 def _concrete(x, name="value"):
     if is_traced(x):
         return None

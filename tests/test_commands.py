@@ -202,6 +202,9 @@ def test_concrete_commands_evaluate_as_one_program_each_with_the_traced_values()
     np.testing.assert_allclose(float(V), float(Vt), rtol=1e-13, atol=1e-16)
     np.testing.assert_allclose(np.asarray(y), np.asarray(yt), rtol=0, atol=1e-15)
     assert float(y[-1]) == pytest.approx(0.1, abs=1e-15) and 0.0 < float(V) < 0.05
+    lam = 5.1 * (0.004 + 1j * math.sqrt(1 - 0.004**2))  # eq. 2.6 from an adaptive quadrature of the velocity
+    ref = abs(quad_transform(cmd, lam)) * math.exp(-lam.real * 1.1) / 0.1
+    assert float(V) == pytest.approx(ref, rel=1e-9)
     bt = jax.jit(jshape.convolve)(zv, zvd)
     np.testing.assert_array_equal(np.asarray(both.amplitudes), np.asarray(bt.amplitudes))
     np.testing.assert_array_equal(np.asarray(both.times), np.asarray(bt.times))
