@@ -203,6 +203,27 @@ def test_public_solve_is_differentiable_in_omega_alone():
     assert abs(g[-1]) > 0.1
 
 
+
+def test_a_traced_named_solve_is_six_jitted_programs_with_the_concrete_derivative():
+    """D96: a traced design.solve is six jitted programs at its top level -- the batch, the step counts, the lanes,
+    the tier's shared kernel, the gather and element 0 -- so an eager jax.jacfwd compiles those six, not the ~55
+    single primitives (slices, squeezes, concatenations, dtype conversions) it compiled one by one before; the
+    kernel's program is the same for every family of a tier (D88).  jacfwd equals central differences of concrete
+    solves (two negative families, damped)."""
+    import collections
+
+    for name in ("um-ei", "ps-zvd"):
+        jaxpr = jax.make_jaxpr(lambda z: solve(name, OMEGA, z).times)(0.1).jaxpr
+        kinds = collections.Counter(e.primitive.name for e in jaxpr.eqns)
+        assert set(kinds) <= {"jit", "pjit"} and len(jaxpr.eqns) == 6, kinds
+        kernel = [e.params["name"] for e in jaxpr.eqns if e.params.get("name") == "_solve_lanes"]
+        assert kernel == ["_solve_lanes"]
+        z0, h = 0.1, 1e-6
+        g = np.asarray(jax.jacfwd(lambda z: solve(name, OMEGA, z).times)(z0))
+        fd = (np.asarray(solve(name, OMEGA, z0 + h).times) - np.asarray(solve(name, OMEGA, z0 - h).times)) / (2 * h)
+        np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-9)
+        assert np.max(np.abs(g)) > 1e-2
+
 def test_implicit_gradient_negative_shaper_matches_finite_differences():
     """IFT step (custom_root) at a solved um-zvd root vs central differences of solved roots (one batch)."""
     p = FAMILIES["um-zvd"].problem

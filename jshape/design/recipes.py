@@ -433,14 +433,23 @@ def export_examples():
     return out
 
 
+def _unpad_labels(fam):
+    """(name, note) of a family's results."""
+    return fam.name, ("Newton root on the branch continued from the family's undamped "
+                      + ("closed form" if fam.seeding == "closed" else "stored anchor"))
+
+
+def _unpad_arrays(res, n, n_free, labels):
+    """``res`` cut to ``n`` impulses and ``n_free`` free frequencies, labelled ``(name, note)`` (NumPy or traced)."""
+    sh = Shaper(res.shaper.amplitudes[..., :n], res.shaper.times[..., :n])
+    return dataclasses.replace(res, shaper=sh, frequencies=res.frequencies[..., :n_free], name=labels[0],
+                               note=labels[1])
+
+
 def _unpad(fam, res):
     """A padded batched result restricted to the family's impulses and free frequencies (NumPy results stay
     NumPy until :func:`_as_jax`)."""
-    n, nf = fam.problem.n, fam.problem.n_free
-    sh = Shaper(res.shaper.amplitudes[..., :n], res.shaper.times[..., :n])
-    return dataclasses.replace(res, shaper=sh, frequencies=res.frequencies[..., :nf], name=fam.name,
-                               note="Newton root on the branch continued from the family's undamped "
-                                    + ("closed form" if fam.seeding == "closed" else "stored anchor"))
+    return _unpad_arrays(res, fam.problem.n, fam.problem.n_free, _unpad_labels(fam))
 
 
 def _decisions(fam, res):
@@ -475,39 +484,88 @@ def _run(fam, omega, zeta, vtol, steps, X0, V0, it0, nv0, n_devices=1):
 
     Concrete inputs are padded and gathered in NumPy (no eager XLA ops to compile);
     traced inputs (``jax.jit``, ``jax.grad``, ``jax.jacfwd`` through :func:`solve`) go
-    through jax.numpy and the plainly compiled kernel.  Returns (result, reached).
+    through two small jitted programs around the plainly compiled kernel (D96).  Returns (result, reached).
     """
     traced = not _xla.trace_state_clean() or any(_v.is_traced(a) for a in (omega, zeta, vtol, X0, V0))
-    xp = jnp if traced else np
     # under an eager jacfwd / vmap the options are allowed (each call compiles at top level; D84)
     kernel = _solve_kernel if _xla.options_allowed() else _solve_kernel_traced
     n = int(np.shape(omega)[0])
     per = _CHUNK * (1 if traced else n_devices)
     m = -(-n // per) * per
-    # canonical (strong) dtypes: weakly typed inputs would compile a second kernel
-    dts = (np.float64, np.float64, np.float64, np.int64, np.float64, np.float64, np.int64, np.int64)
-    args = []
-    for a, d in zip((omega, zeta, vtol, steps, X0, V0, it0, nv0), dts):
-        a = jax.lax.convert_element_type(a, d) if traced else np.asarray(a, dtype=d)
-        if m > n:
-            a = xp.concatenate([a, xp.broadcast_to(a[-1:], (m - n,) + tuple(a.shape[1:]))])
-        args.append(a)
     spec = _spec(fam.name)
-    if traced:
-        outs = [kernel(spec, *(a[i:i + _CHUNK] for a in args)) for i in range(0, m, _CHUNK)]
-    elif n_devices > 1:
+    if traced:  # three kinds of program, not one per primitive (D96): the lanes, the shared kernel, the gather
+        chunks = _traced_chunks(m, omega, zeta, vtol, steps, X0, V0, it0, nv0)
+        outs = [kernel(spec, *chunk) for chunk in chunks]
+        return _traced_gather(n, fam.problem.n, fam.problem.n_free, outs, _unpad_labels(fam))
+    args = []
+    for a, d in zip((omega, zeta, vtol, steps, X0, V0, it0, nv0), _LANE_DTYPES):
+        a = np.asarray(a, dtype=d)
+        if m > n:
+            a = np.concatenate([a, np.broadcast_to(a[-1:], (m - n,) + tuple(a.shape[1:]))])
+        args.append(a)
+    if n_devices > 1:
         sharded = _sharded_kernel(n_devices)
         outs = [sharded(spec, *(a[i:i + per] for a in args)) for i in range(0, m, per)]
     else:
         outs = run_blocks(lambda b: _kernel_call("solve_lanes", spec, b),  # at once on the cores (D73)
                           [tuple(a[i:i + _CHUNK] for a in args) for i in range(0, m, _CHUNK)])
-    if traced:
-        res = outs[0] if len(outs) == 1 else jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *outs)
-        res = jax.tree_util.tree_map(lambda a: a[:n], res) if m > n else res
-    else:  # gather in NumPy (eager jax.numpy slicing would compile one small program per shape)
-        res = jax.tree_util.tree_map(lambda *a: np.concatenate([np.asarray(x) for x in a])[:n], *outs)
-    out, reached = res
+    # gather in NumPy (eager jax.numpy slicing would compile one small program per shape)
+    out, reached = jax.tree_util.tree_map(lambda *a: np.concatenate([np.asarray(x) for x in a])[:n], *outs)
     return _unpad(fam, out), reached
+
+
+# ----------------------------------------------------------------------------- the traced path's own programs
+# Under a user's jax.jit / grad each of these is inlined into the caller's program; under an eager jax.jacfwd /
+# jax.vmap each is one program (the shared kernel between them stays the tier's own program, compiled once for
+# every family: D88), instead of the ~60 single-primitive programs the same jax.numpy steps compiled one by one.
+
+#: canonical (strong) dtypes of the kernel's lane arguments: weakly typed inputs would compile a second kernel
+_LANE_DTYPES = (np.float64, np.float64, np.float64, np.int64, np.float64, np.float64, np.int64, np.int64)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _traced_chunks(m, *args):
+    """The lane arguments in canonical dtypes, padded to ``m`` lanes (the last lane repeated), cut into chunks
+    of :data:`_CHUNK` lanes."""
+    out = []
+    for a, d in zip(args, _LANE_DTYPES):
+        a = jax.lax.convert_element_type(a, d)
+        n = a.shape[0]
+        if m > n:
+            a = jnp.concatenate([a, jnp.broadcast_to(a[-1:], (m - n,) + tuple(a.shape[1:]))])
+        out.append(a)
+    return tuple(tuple(a[i:i + _CHUNK] for a in out) for i in range(0, m, _CHUNK))
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2, 4))
+def _traced_gather(n, n_impulses, n_free, outs, labels):
+    """The kernel chunks' (result, reached) joined, cut to ``n`` lanes and unpadded to the family's impulses and
+    free frequencies (:func:`_unpad`)."""
+    res = outs[0] if len(outs) == 1 else jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *outs)
+    out, reached = jax.tree_util.tree_map(lambda a: a[:n], res)
+    return _unpad_arrays(out, n_impulses, n_free, labels), reached
+
+
+@jax.jit
+def _traced_first(res):
+    """Element 0 of a batched result (:func:`solve` of one request)."""
+    return jax.tree_util.tree_map(lambda a: a[0], res)
+
+
+@functools.partial(jax.jit, static_argnums=2)
+def _traced_steps(z, v, anchored):
+    """:func:`_steps`' nominal step counts of traced inputs."""
+    k = jnp.ceil(jax.lax.stop_gradient(z) / _DZETA - 1e-9)
+    if anchored:
+        k = jnp.maximum(k, jnp.ceil(jnp.abs(jax.lax.stop_gradient(v) - _VTOL_ANCHOR) / _DVTOL - 1e-9))
+    return jnp.maximum(1, k).astype(jnp.int64)
+
+
+@jax.jit
+def _traced_batch(omega, zetas, vtols):
+    """:func:`solve_batch`'s inputs broadcast to one flat batch (traced inputs)."""
+    return tuple(a.reshape(-1) for a in jnp.broadcast_arrays(
+        *(jnp.atleast_1d(jnp.asarray(a, dtype=float)) for a in (omega, zetas, vtols))))
 
 
 def _run_from_anchor(fam, om, z, v, steps, xa, ita, nva, n_devices=1):
@@ -712,14 +770,13 @@ def _steps(fam, zetas, vtols, steps):
     """Nominal continuation steps per element: max(ceil(zeta / 0.05), ceil(|vtol - 0.05| / 0.01)), at least 1."""
     if steps is not None:
         return np.full(np.shape(zetas), _v.check_count("steps", steps), dtype=np.int64)
-    traced = _v.is_traced(zetas) or _v.is_traced(vtols)
-    xp = jnp if traced else np
-    z = jax.lax.stop_gradient(zetas) if traced else np.asarray(zetas)
-    v = jax.lax.stop_gradient(vtols) if traced else np.asarray(vtols)
-    k = xp.ceil(z / _DZETA - 1e-9)
+    if _v.is_traced(zetas) or _v.is_traced(vtols):
+        return _traced_steps(zetas, vtols, fam.seeding != "closed")
+    z, v = np.asarray(zetas), np.asarray(vtols)
+    k = np.ceil(z / _DZETA - 1e-9)
     if fam.seeding != "closed":
-        k = xp.maximum(k, xp.ceil(xp.abs(v - _VTOL_ANCHOR) / _DVTOL - 1e-9))
-    return xp.maximum(1, k).astype(xp.int64)
+        k = np.maximum(k, np.ceil(np.abs(v - _VTOL_ANCHOR) / _DVTOL - 1e-9))
+    return np.maximum(1, k).astype(np.int64)
 
 
 class NoSolutionError(ValueError, RuntimeError):
@@ -966,9 +1023,11 @@ def solve_batch(name, omega, zetas, vtols=0.05, *, steps=None, on_fail="raise", 
     fam = FAMILIES[_canonical(name)]
     _check_inputs(fam, omega, zetas, vtols, None)
     concrete = not any(_v.is_traced(a) for a in (omega, zetas, vtols))
-    xp = np if concrete else jnp
-    om, z, v = (a.reshape(-1) for a in xp.broadcast_arrays(
-        *(xp.atleast_1d(xp.asarray(a, dtype=float)) for a in (omega, zetas, vtols))))
+    if concrete:
+        om, z, v = (a.reshape(-1) for a in np.broadcast_arrays(
+            *(np.atleast_1d(np.asarray(a, dtype=float)) for a in (omega, zetas, vtols))))
+    else:
+        om, z, v = _traced_batch(omega, zetas, vtols)
     n = om.shape[0]
     if max_duration is not None:
         _v.check_positive("max_duration", max_duration)
@@ -1009,7 +1068,7 @@ def solve(name, omega, zeta=0.0, vtol=0.05, *, steps=None, on_fail="raise", max_
     """
     res = solve_batch(name, omega, zeta, vtol, steps=steps, on_fail=on_fail, max_duration=max_duration, _raw=True)
     if _v.is_traced(res):  # any leaf: with only omega traced the residual is concrete but the times are not
-        return jax.tree_util.tree_map(lambda a: a[0], res)
+        return _traced_first(res)
     return _as_jax(jax.tree_util.tree_map(lambda a: np.asarray(a)[0], res))
 
 
