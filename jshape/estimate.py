@@ -142,6 +142,10 @@ def _projected(theta, t, y, w, t_ref, offset):
     return r, J, coef
 
 
+# jitted: on a concrete record (fit_decay) one program, not ~50 single-operation ones (D97); inside a traced kernel
+# (the plants' decay fits under vmap) inlined.  The docstring and body are unchanged: the shipped plant exports'
+# source hash (jshape.plants._plant_sources) covers this function's code, which the decorator does not alter.
+@jax.jit
 def _fft_guess(t, y, w):
     """Damped frequency from the zero-padded FFT peak of the windowed record; decay from energy halves."""
     n = t.shape[0]
