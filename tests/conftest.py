@@ -9,6 +9,12 @@ import pytest  # noqa: E402
 import jshape  # noqa: E402,F401  (enables float64 before any test builds arrays)
 
 
+def pytest_collection_modifyitems(config, items):
+    """Tests marked ``long`` (10-20 s each in a worker, most of it a child process) run first: pytest-xdist hands
+    tests out in this order, so the workers' last tests are short ones and they finish together (longest first)."""
+    items.sort(key=lambda item: item.get_closest_marker("long") is None)  # stable: the rest keep their order
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(20261213)

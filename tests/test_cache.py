@@ -10,6 +10,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 # prints what the child saw: jshape's directory, JAX's directory and threshold, and how many programs it loaded
 # from the persistent cache while computing one insensitivity (the band scan compiles for ~1 s: above any threshold)
 CHILD = r"""
@@ -193,6 +195,7 @@ print("CHILD " + json.dumps({"grad": float(g).hex(), "programs": [e[1:] for e in
 """
 
 
+@pytest.mark.long
 def test_a_traced_entrys_derivative_program_comes_from_the_cache_in_a_later_process(subprocess_cache_dir):
     """A program holding a host callback never comes back from JAX's persistent cache (its key changes in every
     process), so the traced entries keep the callback in a small program of its own and the implicit derivatives

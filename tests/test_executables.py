@@ -13,6 +13,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jshape import _executables
 
@@ -39,6 +40,7 @@ def _child(**env):
     return json.loads(line[len("CHILD "):])
 
 
+@pytest.mark.long
 def test_a_second_process_runs_the_stored_executable_with_the_same_bits(tmp_path):
     d = tmp_path / "cache"
     first = _child(JSHAPE_CACHE_DIR=str(d))
@@ -147,6 +149,7 @@ print("CHILD " + json.dumps({k: getattr(fn, "source", "jit") for k, fn in _expor
 """
 
 
+@pytest.mark.long
 def test_warmup_stores_what_later_processes_load(tmp_path):
     """``jshape warmup`` compiles shipped kernels into the store without running them, with the sources and options
     their real callers use: a later process running a solve and an insensitivity loads both from the store."""

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 HERE = Path(__file__).resolve().parent
 
@@ -71,6 +72,7 @@ def test_solve_batch_sharded_over_four_devices_is_bit_identical():
     assert p.returncode == 0 and "OK" in p.stdout, p.stderr[-3000:]
 
 
+@pytest.mark.long
 def test_commands_and_front_search_sharded_over_four_devices_are_bit_identical(subprocess_cache_dir):
     """Sharded equals one device bit for bit, for the command search and the front's gradient search; and the
     command search's stored executable (D78) serves a multi-device process: the first process compiles it once
@@ -102,6 +104,7 @@ def _free_port():
         return s.getsockname()[1]
 
 
+@pytest.mark.long
 def test_batch_across_two_processes_with_jax_distributed(tmp_path, subprocess_cache_dir):
     """docs/scaling.md's recipe on 2 processes x 2 local devices: each process's share, unsharded and with
     ``shard=True`` (its own devices only), equals the one-process batch bit for bit -- twice over one cache

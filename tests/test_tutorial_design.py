@@ -8,6 +8,7 @@ pytest.importorskip("scipy")
 TUTORIAL = Path(__file__).resolve().parents[1] / "docs" / "tutorial_design.md"
 
 
+@pytest.mark.long
 def test_tutorial_blocks_run(capsys):
     blocks = re.findall(r"```python\n(.*?)```", TUTORIAL.read_text(), re.S)
     assert len(blocks) >= 7
