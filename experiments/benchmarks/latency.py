@@ -262,8 +262,9 @@ def main(argv=None):
                  f"{r.get('trace', 0):6.2f} {r.get('lower', 0):6.2f} {r.get('compile', 0):7.2f} "
                  f"{r.get('load', 0):5.2f} {r.get('run', 0):6.2f}")
     emit()
-    emit(f"L0 of the {len(PAIR_L0)} pairs: {min(PAIR_L0):.2f}-{max(PAIR_L0):.2f} s "
-         f"(median {statistics.median(PAIR_L0):.2f})")
+    if PAIR_L0:  # none when only the suite runs (``--tasks suite``)
+        emit(f"L0 of the {len(PAIR_L0)} pairs: {min(PAIR_L0):.2f}-{max(PAIR_L0):.2f} s "
+             f"(median {statistics.median(PAIR_L0):.2f})")
     if "table" in args.tasks:
         fs = statistics.median(r["wall"] for r in scipy)
         emit(f"one-off 301-zeta EI table: SciPy fsolve loop in a fresh process {fs:.2f} s (median of "
