@@ -224,16 +224,13 @@ def convolve(a, b):
     residual vibration of a convolution is the product of the factors'.
     """
     if isinstance(a, Shaper) and isinstance(b, Shaper):
-        if _v.is_traced((a, b)):
-            amps = (a.amplitudes[..., :, None] * b.amplitudes[..., None, :]).reshape(*a.amplitudes.shape[:-1], -1)
-            times = (a.times[..., :, None] + b.times[..., None, :]).reshape(*a.times.shape[:-1], -1)
-            return Shaper(amps, times).sorted()
-        # concrete shapers on the host (D57, D94): the same products, sums and stable sort as the traced path
-        A1, A2, t1, t2 = (np.asarray(v, dtype=float) for v in (a.amplitudes, b.amplitudes, a.times, b.times))
+        xp = _v.namespace(a, b)  # concrete shapers on the host (D57, D94): the same products, sums and stable sort
+        A1, A2, t1, t2 = (xp.asarray(v, dtype=float) for v in (a.amplitudes, b.amplitudes, a.times, b.times))
         amps = (A1[..., :, None] * A2[..., None, :]).reshape(*A1.shape[:-1], -1)
         times = (t1[..., :, None] + t2[..., None, :]).reshape(*t1.shape[:-1], -1)
-        order = np.argsort(times, axis=-1, kind="stable")
-        return Shaper(*_v.device_arrays(np.take_along_axis(amps, order, -1), np.take_along_axis(times, order, -1)))
+        order = np.argsort(times, axis=-1, kind="stable") if xp is np else jnp.argsort(times, axis=-1, stable=True)
+        sorted_ = (xp.take_along_axis(amps, order, -1), xp.take_along_axis(times, order, -1))
+        return Shaper(*(_v.device_arrays(*sorted_) if xp is np else sorted_))
     # commands know how to be shaped (jshape.commands, a higher layer, provides ``shaped_by``)
     if isinstance(b, Shaper) and hasattr(a, "shaped_by"):
         return a.shaped_by(b)
