@@ -327,6 +327,17 @@ def test_ladder_flags_the_branch_end_in_one_pass_like_the_per_element_path():
     ok = np.asarray(one.converged)
     np.testing.assert_array_equal(ok, conv[sub])
     np.testing.assert_allclose(np.asarray(one.times)[ok], np.asarray(lad.times)[sub][ok], atol=1e-12)
+    # D99: a flagged element carries the last root on the branch, and its residual is that shaper's own, at the
+    # element's (zeta, vtol) -- checked with the family's own Problem (constraints.py), not the padded kernel
+    p = FAMILIES["ei3h"].problem
+    violation = jax.jit(p.violation)
+    assert p.amplitudes is None  # x = (amplitudes, normalised times after the first, free frequency ratios)
+    for i in np.flatnonzero(~conv):
+        x = np.concatenate([np.asarray(lad.amplitudes)[i], (np.asarray(lad.times)[i] * OMEGA / (2 * np.pi))[1:],
+                            np.asarray(lad.frequencies)[i]])
+        own = float(violation(x, S.make_context(z[i], 0.05)))
+        assert own > 1e-3  # not a solution at the element's zeta
+        np.testing.assert_allclose(float(lad.residual[i]), own, rtol=1e-12)
 
 
 def test_levenberg_marquardt_step_solves_spd_systems_like_numpy():

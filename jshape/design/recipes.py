@@ -425,8 +425,8 @@ def export_examples():
                  np.full(L, 0.05), np.zeros(L, np.int64), np.ones(L, np.int64)]
         ladder = [np.linspace(0.0, 0.3, _LADDER_NODES), np.float64(0.05), np.zeros(M), np.float64(0.05),
                   np.int64(0)]
-        correct, wide = ([np.zeros((C_, M)), np.ones(C_), np.zeros(C_), np.full(C_, 0.05)]
-                         for C_ in (_CORRECT_CHUNK, _CORRECT_WIDE))
+        correct, wide = ([np.zeros((C_, M)), np.ones(C_), np.zeros(C_), np.full(C_, 0.05),
+                          np.full(C_, _CORRECT_ITERS, np.int64)] for C_ in (_CORRECT_CHUNK, _CORRECT_WIDE))
         for name, args in (("solve_lanes", solve), ("ladder_lanes", ladder), ("correct_lanes", correct),
                            ("correct_lanes_wide", wide)):
             out.append((f"{name}_{tier}", _flat(globals()[EXPORTED[name][0]]), [*leaves, *args]))
@@ -576,18 +576,24 @@ def _run_from_anchor(fam, om, z, v, steps, xa, ita, nva, n_devices=1):
                 np.full((n,), int(ita)), np.full((n,), int(nva)), n_devices)  # (result, reached)
 
 
-def _correct_lanes(spec, X0, omega, zeta, vtol):
-    """Newton/LM corrector from per-element seeds X0 [N, M] (ladder interpolation), IFT polish, result."""
+def _correct_lanes(spec, X0, omega, zeta, vtol, iters):
+    """Newton/LM corrector from per-element seeds X0 [N, M] (ladder interpolation), at most ``iters`` [N] LM
+    iterations per element (0: the seed's own result, its residual at the element's (zeta, vtol) -- a flagged
+    element's last root, D99), IFT polish, result."""
     p = P.PaddedProblem(spec)
 
-    def one(x0, w, z, v):
+    def one(x0, w, z, v, n):
         c = make_context(z, v)
         cs = jax.lax.stop_gradient(c)
-        x, res, it = lm_solve(lambda y: p.residual(y, cs), x0, 30, jac=lambda y: p.jacobian(y, cs))
+        x, res, it = lm_solve(lambda y: p.residual(y, cs), x0, n, jac=lambda y: p.jacobian(y, cs))
         x = _implicit(p, x, c)
         return _result(p, x, c, w, it, jnp.asarray(1), method="continuation")
 
-    return jax.vmap(one)(X0, omega, zeta, vtol)
+    return jax.vmap(one)(X0, omega, zeta, vtol, iters)
+
+
+#: LM iterations of the corrector from a ladder seed.
+_CORRECT_ITERS = 30
 
 
 #: Lanes of the exported corrector: batches are corrected in chunks of this size ...
@@ -659,21 +665,22 @@ def _put_lanes(res, sub, idx):
 def _ladder(fam, om, z, v, xa, ita, nva):
     """Shared-vtol batches: sequential continuation along a coarse zeta ladder, cubic interpolation of
     its roots as seeds, one vmapped Newton correction; lanes that fail fall back to per-element
-    continuation, except those above the ladder's last converged node when a later node failed (the
-    branch ends there: they are flagged in one pass, from a probe ladder of their lowest zeta, D69)."""
+    continuation, except those beyond the point where the ladder's own path stopped (the branch may end
+    there): a probe ladder of their lowest zeta, run at once with the correction, either confirms the end
+    (they are flagged in one pass, D69) or the lanes are continued one by one (D99)."""
     zn = np.asarray(z)
     zmax = float(zn.max())
     L = _LADDER_NODES
     zl = np.linspace(0.0, zmax, L)
     vl = float(np.asarray(v)[0])
     spec = _spec(fam.name)
-    lad, _ = _ladder_call(fam, spec, zl, vl, xa, ita)
+    lad, S = _ladder_call(fam, spec, zl, vl, xa, ita)
     okl = np.asarray(lad.converged)
     K = L if okl.all() else int(np.argmin(okl))  # converged prefix of the ladder (the branch may end)
     if K < 4:
         return None, None
-    # lanes above the ladder's last converged node, when a later node failed: the branch may end there
-    z_last = zl[K - 1] if K < L else np.inf
+    # where the ladder's own path stopped when a node failed (inside that node's step): the branch may end there
+    z_stop = zl[K - 1] + float(np.asarray(S)[K]) * (zl[K] - zl[K - 1]) if K < L else np.inf
     Xl = _decisions(fam, lad)[:K]
     zl = zl[:K]
     # cubic Lagrange interpolation on the 4 nearest ladder nodes (targets beyond the prefix extrapolate
@@ -689,54 +696,88 @@ def _ladder(fam, om, z, v, xa, ita, nva):
                 w[:, a] *= (zn - nodes[:, b]) / (nodes[:, a] - nodes[:, b])
     X0 = np.einsum("na,nam->nm", w, Xl[idx])
     n = zn.size
-    # wide chunks for long batches on a whole ladder; after a branch end (K < L) the lanes beyond it fail and run to
-    # the iteration limit, and a narrow chunk keeps that critical path short (3H-EI: 109 ms narrow, 190 ms wide)
-    wide = n > 4 * _CORRECT_CHUNK and K == L
-    name, C_ = ("correct_lanes_wide", _CORRECT_WIDE) if wide else ("correct_lanes", _CORRECT_CHUNK)
-    m = -(-n // C_) * C_  # fixed-size chunks: one compiled (exported) corrector per chunk size
-    pad = lambda a: np.concatenate([np.asarray(a, np.float64), np.repeat(np.asarray(a, np.float64)[-1:], m - n, axis=0)])  # noqa: E731
-    cols = (pad(X0), pad(om), pad(zn), pad(v))
-    # the chunks are independent: dispatched from host threads they run at once on the cores (D73)
-    parts = run_blocks(lambda b: _kernel_call(name, spec, b), [tuple(c[i:i + C_] for c in cols) for i in range(0, m, C_)])
-    res = jax.tree_util.tree_map(lambda *a: np.concatenate(a)[:n], *parts)
-    res = _unpad(fam, res)
-    reached = np.stack([np.where(np.asarray(res.converged), zn, np.minimum(zn, zl[K - 1])),
-                        np.full(n, vl)], axis=1)
-    # lanes that failed the correction retry their own continuation, except those above the ladder's last
-    # converged node when a later node failed (their path is the one that already failed there)
-    bad = ~np.asarray(res.converged) & (zn <= z_last)
-    if bad.any():
-        ib = np.flatnonzero(bad)
-        om, z, v = np.asarray(om), np.asarray(z), np.asarray(v)
-        sub, sub_reached = _run_from_anchor(fam, om[ib], z[ib], v[ib], _steps(fam, z[ib], v[ib], None), xa, ita, nva)
-        reached[ib] = np.asarray(sub_reached)
-        res = _put_lanes(res, sub, ib)
-    # lanes beyond the ladder's last converged node: the lowest of them is reached by a path of its own from the
-    # anchor (a second ladder, on [0, its zeta]); if that path also stops, every such lane carries its last root and
-    # end point (where the branch ends, diagnosed like any per-element path); if it converges, the ladder's stop was
-    # not the branch's end and every such lane gets its own continuation
-    beyond = ~np.asarray(res.converged) & (zn > z_last)
-    if beyond.any():
-        ib = np.flatnonzero(beyond)
-        om_, z_, v_ = np.asarray(om, float), np.asarray(z, float), np.asarray(v, float)
+    om, v = np.asarray(om, np.float64), np.asarray(v, np.float64)
+    # lanes beyond the point where the ladder's own path stopped (inside its first failed node's step: the branch
+    # may end there) are not corrected: their seeds would extrapolate past the end, and a lane that fails runs the
+    # corrector to its iteration limit, the critical path of its chunk (3H-EI: 56 ms of a 118 ms table).  A probe
+    # ladder of their lowest zeta decides for all of them (D69), at once with the corrector's chunks (D99).
+    beyond = zn > z_stop
+    ic, ib = np.flatnonzero(~beyond), np.flatnonzero(beyond)
+    blocks = _correct_blocks(X0[ic], om[ic], zn[ic], v[ic], _CORRECT_ITERS)
+    nblocks = len(blocks)
+    if ib.size:
         j = ib[np.argmin(zn[ib])]
-        one, one_reached = _ladder_probe(fam, spec, float(zn[j]), vl, xa, ita, om_[j])
+        blocks.append(("probe", None))
+
+    def block(b):
+        if b[0] == "probe":
+            return _ladder_probe(fam, spec, float(zn[j]), vl, xa, ita, om[j])
+        return _kernel_call(b[0], spec, b[1])
+
+    # independent tasks, dispatched from host threads so that they run at once on the cores (D73); the chunks first
+    # (a chunk's dispatch returns at once, the probe's waits for its ladder)
+    parts = run_blocks(block, blocks)
+    reached = np.stack([zn, np.full(n, vl)], axis=1)
+    groups = []
+    if ic.size:
+        res = _unpad(fam, jax.tree_util.tree_map(lambda *a: np.concatenate(a)[:ic.size], *parts[:nblocks]))
+        # lanes that failed the correction retry their own continuation
+        bad = ~np.asarray(res.converged)
+        if bad.any():
+            ia = ic[bad]
+            sub, sub_reached = _run_from_anchor(fam, om[ia], zn[ia], v[ia], _steps(fam, zn[ia], v[ia], None), xa, ita,
+                                                nva)
+            reached[ia] = np.asarray(sub_reached)
+            res = _put_lanes(res, sub, np.flatnonzero(bad))
+        groups.append((ic, res))
+    if ib.size:
+        # the probe's path is independent of the ladder's: if it stops before the lowest lane beyond, every such lane
+        # carries its last root, its end point (where the branch ends, diagnosed like any per-element path) and that
+        # root's own residual at the lane's (zeta, vtol), as a per-element path reports it; if it gets there, the
+        # ladder's stop was not the branch's end and every such lane gets its own continuation
+        one, one_reached = parts[-1]
         if one is None:  # the probe ladder failed at its first nodes: the lone lane's own continuation decides
-            one, one_reached = _run_from_anchor(fam, om_[[j]], z_[[j]], v_[[j]],
-                                                _steps(fam, z_[[j]], v_[[j]], None), xa, ita, nva)
-        if bool(np.asarray(one.converged)[0]):
-            sub, sub_reached = _run_from_anchor(fam, om_[ib], z_[ib], v_[ib], _steps(fam, z_[ib], v_[ib], None),
+            one, one_reached = _run_from_anchor(fam, om[[j]], zn[[j]], v[[j]], _steps(fam, zn[[j]], v[[j]], None),
                                                 xa, ita, nva)
+        if bool(np.asarray(one.converged)[0]):
+            sub, sub_reached = _run_from_anchor(fam, om[ib], zn[ib], v[ib], _steps(fam, zn[ib], v[ib], None), xa,
+                                                ita, nva)
             reached[ib] = np.asarray(sub_reached)
-            res = _put_lanes(res, sub, ib)
         else:
-            A, T, F = (np.array(a) for a in (res.shaper.amplitudes, res.shaper.times, res.frequencies))
-            A[ib] = np.asarray(one.shaper.amplitudes)[0]
-            T[ib] = np.asarray(one.shaper.times)[0][None, :] * (om_[j] / om_[ib])[:, None]
-            F[ib] = np.asarray(one.frequencies)[0]
-            res = dataclasses.replace(res, shaper=Shaper(A, T), frequencies=F)
+            x = _decisions(fam, dataclasses.replace(
+                one, shaper=Shaper(one.shaper.amplitudes, np.asarray(one.shaper.times) * om[j])))[0]
+            evals = _correct_blocks(np.broadcast_to(x, (ib.size, x.size)), om[ib], zn[ib], v[ib], 0)
+            sub = _unpad(fam, jax.tree_util.tree_map(lambda *a: np.concatenate(a)[:ib.size],
+                                                     *run_blocks(lambda b: _kernel_call(b[0], spec, b[1]), evals)))
+            sub = dataclasses.replace(sub, iterations=np.repeat(np.asarray(one.iterations)[:1], ib.size))
             reached[ib] = np.asarray(one_reached)[0]
-    return res, reached
+        groups.append((ib, sub))
+    return _merge_lanes(n, groups), reached
+
+
+def _correct_blocks(X0, om, z, v, iters):
+    """The corrector's chunks (kernel name, lane arguments) for seeds X0 [k, M] at (om, z, v) [k]: wide chunks for
+    long batches, the narrow one for short ones (cheaper alone, and paired on two cores), the last lane repeated to
+    a whole chunk (one compiled, exported corrector per chunk size)."""
+    k = z.size
+    if not k:
+        return []
+    name, C_ = ("correct_lanes_wide", _CORRECT_WIDE) if k > 4 * _CORRECT_CHUNK else ("correct_lanes", _CORRECT_CHUNK)
+    m = -(-k // C_) * C_
+    cols = [np.asarray(a, np.float64) for a in (X0, om, z, v)] + [np.full(k, iters, np.int64)]
+    cols = [np.concatenate([c, np.repeat(c[-1:], m - k, axis=0)]) for c in cols]
+    return [(name, tuple(c[i:i + C_] for c in cols)) for i in range(0, m, C_)]
+
+
+def _merge_lanes(n, groups):
+    """One result of ``n`` lanes from (lane indices, result of those lanes) groups that cover them (NumPy)."""
+    def merge(*leaves):
+        out = np.empty((n,) + np.shape(leaves[0])[1:], np.result_type(*leaves))
+        for (idx, _), a in zip(groups, leaves):
+            out[idx] = a
+        return out
+
+    return jax.tree_util.tree_map(merge, *(r for _, r in groups))
 
 
 def _ladder_call(fam, spec, zl, vl, xa, ita):
