@@ -47,6 +47,7 @@ import numpy as np
 
 from ..types import Shaper, pytree_dataclass
 from .. import _exported, _xla
+from .._sharding import run_blocks
 from .. import validation as _v
 from . import constraints as C
 
@@ -775,10 +776,16 @@ def _square_global(problem, ctx, omega, seeds, n_seeds, key, max_iter):
     rng_key = key
     all_valid = 0
     while True:
-        while total < target:
-            X0 = seeds if seeds is not None else random_seeds(problem, _CHUNK_SEEDS, rng_key, D)
-            rng_key += 1
-            X, valid, dur, iters = (np.asarray(a) for a in _square_batch(problem, jnp.asarray(X0), ctx, max_iter))
+        # this doubling's chunks are independent: dispatched from host threads they run at once on the cores (D73,
+        # D100); their results are taken in order, so the selection is the one of the sequential loop
+        if seeds is not None:
+            chunks = [np.asarray(seeds, np.float64)]
+        else:
+            count = max(1, -(-(target - total) // _CHUNK_SEEDS))
+            chunks = [random_seeds(problem, _CHUNK_SEEDS, rng_key + i, D) for i in range(count)]
+            rng_key += count
+        outs = run_blocks(lambda X0: _square_batch(problem, X0, ctx, max_iter), chunks)
+        for X0, (X, valid, dur, iters) in zip(chunks, outs):
             total += X0.shape[0]
             all_valid += int(valid.sum())
             if valid.any():
