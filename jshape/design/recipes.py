@@ -674,13 +674,13 @@ def _ladder(fam, om, z, v, xa, ita, nva):
     zl = np.linspace(0.0, zmax, L)
     vl = float(np.asarray(v)[0])
     spec = _spec(fam.name)
-    lad, S = _ladder_call(fam, spec, zl, vl, xa, ita)
+    lad, reach = _ladder_call(fam, spec, zl, vl, xa, ita)
     okl = np.asarray(lad.converged)
     K = L if okl.all() else int(np.argmin(okl))  # converged prefix of the ladder (the branch may end)
     if K < 4:
         return None, None
     # where the ladder's own path stopped when a node failed (inside that node's step): the branch may end there
-    z_stop = zl[K - 1] + float(np.asarray(S)[K]) * (zl[K] - zl[K - 1]) if K < L else np.inf
+    z_stop = zl[K - 1] + float(np.asarray(reach)[K]) * (zl[K] - zl[K - 1]) if K < L else np.inf
     Xl = _decisions(fam, lad)[:K]
     zl = zl[:K]
     # cubic Lagrange interpolation on the 4 nearest ladder nodes (targets beyond the prefix extrapolate
@@ -795,13 +795,13 @@ def _ladder_probe(fam, spec, zj, vl, xa, ita, omega):
     the root at ``zj`` when the probe's path gets there, else the last root on it and the (zeta, vtol) it
     reached; None when the probe stopped before its fourth node (the caller continues the lane itself)."""
     zl = np.linspace(0.0, zj, _LADDER_NODES)
-    lad, S = _ladder_call(fam, spec, zl, vl, xa, ita)
+    lad, reach = _ladder_call(fam, spec, zl, vl, xa, ita)
     ok = np.asarray(lad.converged)
     K = len(zl) if ok.all() else int(np.argmin(ok))
     if K < 4:
         return None, None
     k = min(K, len(zl) - 1)
-    zr = zl[-1] if K == len(zl) else zl[K - 1] + float(S[K]) * (zl[K] - zl[K - 1])
+    zr = zl[-1] if K == len(zl) else zl[K - 1] + float(reach[K]) * (zl[K] - zl[K - 1])
     one = jax.tree_util.tree_map(lambda a: np.asarray(a)[k:k + 1], lad)
     one = dataclasses.replace(one, shaper=Shaper(one.shaper.amplitudes, one.shaper.times / float(omega)))
     return one, np.asarray([[zr, vl]])
