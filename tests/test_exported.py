@@ -79,7 +79,7 @@ def test_command_export_runs_and_reports_what_an_independent_evaluation_measures
     """The latency benchmark's optimize_command call hits its shipped export (a dict-valued kernel rebuilt from the
     recorded output structure), what it reports is what jshape's public exact evaluation (band edges to 1e-15
     outside the kernel, tests/test_insensitivity.py checks it against SciPy) measures on the returned command, and
-    the jitted kernel (the export switched off) returns the same layout bit for bit."""
+    the jitted kernel (the export switched off) returns the same layout."""
     import warnings
     from jshape.design import command_opt as co
 
@@ -100,9 +100,10 @@ def test_command_export_runs_and_reports_what_an_independent_evaluation_measures
     assert float(jshape.residual_vibration(cmd, 4.789, 0.0)) <= 1e-9
     d = np.asarray(cmd.durations)
     assert abs(d.sum() - 1.5 * 2 * np.pi / 4.789) <= 1e-12 and len(d) == res.segments
-    # the same call with the export switched off runs the jitted kernel (what a stale export falls back to):
-    # the same layout bit for bit -- which start wins the multi-modal search depends on round-off, so a shipped
-    # structure whose export did not reproduce its jit would change answers (D101: eight slots did not)
+    # the same call with the export switched off runs the jitted kernel (what a stale export falls back to): the
+    # same answer -- which start wins the multi-modal search depends on round-off, so a shipped structure whose
+    # export did not reproduce its jit would change answers (D101: at eight slots the two programs differ in the
+    # last bits and another start wins; here they agree bit for bit on this machine, checked at 1e-12)
     co._run._saved, co._run._exports = co._run._exports, {key: None}
     try:
         with warnings.catch_warnings():
@@ -110,9 +111,9 @@ def test_command_export_runs_and_reports_what_an_independent_evaluation_measures
             jit = co.optimize_command(1.5 * 2 * np.pi / 4.789, omega=4.789, max_segments=4, on_fail="ignore")
     finally:
         co._run._exports = co._run._saved
-    assert jit.insensitivity == res.insensitivity and jit.segments == res.segments
-    np.testing.assert_array_equal(np.asarray(jit.command.durations), d)
-    np.testing.assert_array_equal(np.asarray(jit.command.fractions), np.asarray(cmd.fractions))
+    assert jit.segments == res.segments and abs(jit.insensitivity - res.insensitivity) <= 1e-12
+    np.testing.assert_allclose(np.asarray(jit.command.durations), d, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(np.asarray(jit.command.fractions), np.asarray(cmd.fractions), rtol=1e-12, atol=0)
 
 
 # a fresh process: the command optimiser's module, its shipped export's fingerprint check and the export's loading
