@@ -771,6 +771,9 @@ def _correct_blocks(X0, om, z, v, iters):
 
 def _merge_lanes(n, groups):
     """One result of ``n`` lanes from (lane indices, result of those lanes) groups that cover them (NumPy)."""
+    if len(groups) == 1:  # one group is every lane in order (a table that does not cross a branch end): no copy
+        return groups[0][1]
+
     def merge(*leaves):
         out = np.empty((n,) + np.shape(leaves[0])[1:], np.result_type(*leaves))
         for (idx, _), a in zip(groups, leaves):
