@@ -245,7 +245,7 @@ class StoredExecutable:
 
     def __call__(self, *args):
         if self._compiled is None:
-            if not (self._one_device or _placed_on(args, {jax.local_devices()[0]})):
+            if not (self._one_device or _placed_on(self._leaves(args), {jax.local_devices()[0]})):
                 return self.fallback(*args)
             with self._lock:
                 if self._compiled is None:
@@ -253,13 +253,16 @@ class StoredExecutable:
         compiled = self._compiled
         if compiled is False:
             return self.fallback(*args)
-        if self._one_device or _placed_on(args, self._devices):
+        if self._one_device or _placed_on(self._leaves(args), self._devices):
             return compiled(*args)
         return self._on_other_device(args)
 
+    def _leaves(self, args):
+        return args  # an export's arguments are its flat arrays
+
     def _on_other_device(self, args):
         """A call committed to another device: this executable loaded onto that device (once per device)."""
-        device = _committed_device(args)
+        device = _committed_device(self._leaves(args))
         if device is None or self._payload is None:
             return self.fallback(*args)
         moved = self._elsewhere.get(device)
@@ -295,6 +298,14 @@ class StoredExecutable:
     def _trees(self, n):
         return jax.tree_util.tree_structure((tuple(range(n)), {})), self.exported.out_tree
 
+    def _unpack(self, raw, n):
+        """(serialized executable, input tree, output tree) of a stored entry."""
+        return (raw, *self._trees(n))
+
+    def _pack(self, payload, in_tree, out_tree, n):
+        """The entry to store for a fresh compile's ``serialize`` output, or None (not storable)."""
+        return payload if (in_tree, out_tree) == self._trees(n) else None
+
     def _obtain(self, args):
         """The executable (loaded from the store, else compiled and stored when fresh), or False: the fallback
         runs every call (a JAX without executable serialization, or a compile that failed: the jit raises)."""
@@ -303,14 +314,14 @@ class StoredExecutable:
         except ImportError:  # pragma: no cover - every JAX jshape supports has it
             self.source = "fallback"
             return False
-        in_tree, out_tree = self._trees(len(args))
         try:
-            payload = self.path.read_bytes()
+            raw = self.path.read_bytes()
         except OSError:
-            payload = None
-        if payload is not None:
+            raw = None
+        if raw is not None:
             t0 = time.perf_counter()
             try:
+                payload, in_tree, out_tree = self._unpack(raw, len(args))
                 # onto the process's default device: without execution_devices JAX assigns it every device of the
                 # process, and in a multi-device process the executable then expects one shard per device (D81);
                 # not jax.devices()[0], which under jax.distributed is process 0's device for every process
@@ -335,10 +346,55 @@ class StoredExecutable:
         if fresh:
             try:
                 payload, t_in, t_out = se.serialize(compiled)
-                if (t_in, t_out) == (in_tree, out_tree):
+                entry = self._pack(payload, t_in, t_out, len(args))
+                if entry is not None:
                     self._keep(payload)
-                    _write(self.path, payload)
+                    _write(self.path, entry)
                     STATS["stored"] += 1
             except Exception:  # noqa: BLE001 - not storing is only a missed speed-up
                 pass
         return compiled
+
+
+class StoredJit(StoredExecutable):
+    """A jitted kernel's executable for one argument structure, kept in the same store as the exports' (D102).
+
+    For the structures no export ships (:class:`jshape._exported.ShapeKeyed`: the command search's default eight
+    slots, a composed problem's KKT buckets), a warm process used to trace and lower the jit only to find JAX's
+    cache key: 2.0 s of the default ``optimize_command``'s first call.  Keyed instead on ``material`` (the kernel's
+    name, its argument structure with the static arguments, and the hash of the sources it is built from, as an
+    export's staleness is), the options and the machine; the entry is the executable of the *jit itself*
+    (``compile_fn`` lowers and compiles it, fresh, as for the exports), so a loaded call gives the jit's bits.  The
+    entry holds the executable with its input and output trees (the output's structure is known without tracing);
+    ``args`` are the jit's own (pytree) arguments.  Programs that call LAPACK are not stored (their loading would
+    skip the LAPACK registration that lowering does, D61): ``compile_fn`` returns ``(compiled, calls_lapack)``.
+    """
+
+    def __init__(self, name, material, options, compile_fn, fallback, folder):
+        self._lapack = False
+
+        def compile_checked(*args):
+            compiled, self._lapack = compile_fn(*args)
+            return compiled
+
+        super().__init__(name, material, None, options, compile_checked, fallback, folder)
+        self._tree_pair = None
+
+    def _leaves(self, args):
+        return jax.tree_util.tree_leaves(args)
+
+    def _trees(self, n):
+        return self._tree_pair
+
+    def _unpack(self, raw, n):
+        fmt, payload, in_tree, out_tree = pickle.loads(raw)
+        if fmt != FORMAT:
+            raise ValueError(f"stored entry of format {fmt}, not {FORMAT}")
+        self._tree_pair = (in_tree, out_tree)
+        return payload, in_tree, out_tree
+
+    def _pack(self, payload, in_tree, out_tree, n):
+        if self._lapack:
+            return None
+        self._tree_pair = (in_tree, out_tree)
+        return pickle.dumps((FORMAT, payload, in_tree, out_tree), protocol=pickle.HIGHEST_PROTOCOL)

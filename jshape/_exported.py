@@ -397,11 +397,35 @@ class ShapeKeyed:
             RECORDING.setdefault(key, (self, tree, [np.asarray(x) for x in leaves], static))
         found = self._exports.get(key, _MISSING)
         if found is _MISSING:
-            found = self._exports[key] = self._load(key)
+            found = self._exports[key] = self._load(key) or self._stored(key, static)
         if found is None:
             return self.top(*args, **static)
+        if isinstance(found, _executables.StoredJit):  # no export for this structure: the jit's stored executable
+            # a weak-typed leaf (a Python scalar) traces another program under the same key: the jit decides
+            if any(type(x) in (bool, int, float, complex) or getattr(x, "weak_type", False) for x in leaves):
+                return self.top(*args, **static)
+            return found(*args)
         fn, rebuild = found
         return rebuild(fn(*[x if isinstance(x, jax.Array) else np.asarray(x) for x in leaves]))
+
+    def _stored(self, key, static):
+        """The jit's executable for the structure ``key`` in jshape's store (D102), or None (no store)."""
+        folder = _executables.directory()
+        if folder is None or os.environ.get("JSHAPE_NO_EXPORT", "") in ("1", "true", "True"):
+            return None
+        top = self.top
+
+        def compile_jit(*args):
+            lowered = top.lower(*args, **static)
+            try:
+                lapack = "lapack" in lowered.as_text()
+            except Exception:  # noqa: BLE001 - a module that cannot be printed: not stored
+                lapack = True
+            return lowered.compile(), lapack
+
+        material = repr(("jit", key, source_hash(self.sources()), jax.__version__)).encode()
+        return _executables.StoredJit(key, material, self.options, compile_jit,
+                                      lambda *args: top(*args, **static), folder)
 
 
 def _dtype(x):

@@ -169,3 +169,69 @@ def test_warmup_stores_what_later_processes_load(tmp_path):
     off = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=dict(env, JSHAPE_NO_CACHE="1"))
     lines = off.stderr.strip().splitlines()
     assert off.returncode == 2 and len(lines) == 1 and lines[0].startswith("jshape: error: warmup needs"), off.stderr
+
+
+JIT_CHILD = r"""
+import json, sys
+import numpy as np, jax, jax.numpy as jnp
+import jshape
+from jshape import _exported, _executables
+traces = []
+def kernel(x, pair, scale):  # a kernel with no shipped export: its jit's executable is stored (D102)
+    traces.append(1)  # runs at trace time only
+    return {"y": jnp.cos(x) * pair[0] + scale, "z": (jnp.sum(pair[1] * x), x[::-1] ** 2)}
+k = _exported.ShapeKeyed("jit_probe", kernel, lambda: (kernel,), static_argnames=("scale",))
+x = np.linspace(0.0, 2.0, 9)
+pair = (np.float64(1.5), np.arange(9.0))
+out = k(x, pair, scale=0.25)
+if len(jax.devices()) > 1:  # then committed to the second device: the stored executable loaded onto it (D81)
+    x, pair = jax.device_put((x, pair), jax.devices()[1])
+    out = k(x, pair, scale=0.25)
+stored = [v for v in k._exports.values() if isinstance(v, _executables.StoredJit)]
+xs = np.asarray(x)
+ref = {"y": np.cos(xs) * 1.5 + 0.25, "z": (np.sum(np.arange(9.0) * xs), xs[::-1] ** 2)}
+for a, b in zip(jax.tree_util.tree_leaves(out), jax.tree_util.tree_leaves(ref)):
+    np.testing.assert_allclose(np.asarray(a), b, rtol=1e-15, atol=1e-15)
+assert jax.tree_util.tree_structure(out) == jax.tree_util.tree_structure(ref)
+placed = sorted(str(d) for a in jax.tree_util.tree_leaves(out) for d in a.devices())
+n_traced = len(traces)
+k(x, (1.5, pair[1]), scale=0.25)  # a Python scalar leaf (weak type) traces its own program: the plain jit
+print("CHILD " + json.dumps({"source": stored[0].source if stored else "jit", "traced": n_traced,
+                             "traced_weak": len(traces) - n_traced, "devices": sorted(set(placed)),
+                             "bits": [np.asarray(a).tobytes().hex() for a in jax.tree_util.tree_leaves(out)],
+                             "stats": {k_: _executables.STATS[k_] for k_ in ("loads", "stored", "relocated")}}))
+"""
+
+
+def _jit_child(**env):
+    full = {k: v for k, v in os.environ.items() if k not in ("JSHAPE_CACHE_DIR", "JSHAPE_NO_CACHE", "JSHAPE_NO_EXPORT",
+                                                              "XLA_FLAGS")}
+    full.update(env)
+    p = subprocess.run([sys.executable, "-c", JIT_CHILD], capture_output=True, text=True, timeout=300, env=full)
+    assert p.returncode == 0, p.stderr[-3000:]
+    return json.loads(next(s for s in p.stdout.splitlines() if s.startswith("CHILD "))[len("CHILD "):])
+
+
+def test_a_kernel_without_a_shipped_export_stores_its_jits_executable(tmp_path):
+    """D102: a shape-keyed kernel called with a structure no export ships stores its jit's executable; a later
+    process loads it without tracing (the kernel's Python body does not run) and gets the jit's bits, also onto a
+    second device (D81); a damaged entry is compiled again; with the store off it is the plain jit, the same bits; a
+    weak-typed (Python scalar) leaf, which traces another program under the same key, goes to the jit."""
+    d = str(tmp_path / "cache")
+    first = _jit_child(JSHAPE_CACHE_DIR=d)
+    assert (first["source"], first["traced"], first["stats"]["stored"]) == ("compiled", 1, 1), first
+    (entry,) = (tmp_path / "cache" / _executables.SUBDIR).glob("jit_probe-*.bin")
+    second = _jit_child(JSHAPE_CACHE_DIR=d)
+    assert (second["source"], second["traced"], second["stats"]["loads"]) == ("store", 0, 1), second
+    assert second["bits"] == first["bits"] and second["traced_weak"] == first["traced_weak"] == 1
+    # two devices are another machine for the store (its key has the devices): compiled for the first, then
+    # loaded onto the second for a call committed there
+    moved = _jit_child(JSHAPE_CACHE_DIR=d, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    assert (moved["source"], moved["traced"], moved["bits"]) == ("compiled", 1, first["bits"]), moved
+    assert moved["stats"]["relocated"] == 1 and moved["devices"] == [str(jax.devices()[0]).replace("0", "1")], moved
+    entry.write_bytes(entry.read_bytes()[:100])  # damaged: removed, compiled again, stored whole
+    third = _jit_child(JSHAPE_CACHE_DIR=d)
+    assert (third["source"], third["traced"], third["bits"]) == ("compiled", 1, first["bits"]), third
+    for off in ({"JSHAPE_NO_CACHE": "1"}, {"JSHAPE_CACHE_DIR": d, "JSHAPE_NO_EXPORT": "1"}):
+        plain = _jit_child(**off)
+        assert (plain["source"], plain["traced"], plain["bits"]) == ("jit", 1, first["bits"]), (off, plain)
