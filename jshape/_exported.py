@@ -27,6 +27,7 @@ import inspect
 import json
 import os
 import re
+import sys
 from pathlib import Path
 
 import jax
@@ -99,6 +100,37 @@ def module_sources(*modules):
             if (inspect.isfunction(obj) or inspect.isclass(obj)) and obj.__module__ == mod.__name__:
                 out.append(obj)
     return tuple(out)
+
+
+def _constant(v):
+    """A canonical text of an immutable module-level constant (numbers, strings, NumPy arrays, and tuples and
+    frozensets of them), or None for anything else (dicts, lists and sets are left out: modules keep their caches
+    in them, whose contents differ between processes)."""
+    if isinstance(v, (bool, int, float, complex, str, bytes, type(None))):
+        return repr(v)
+    if isinstance(v, np.ndarray) and v.dtype != object:
+        return f"array{v.shape}{v.dtype}:{hashlib.sha256(np.ascontiguousarray(v).tobytes()).hexdigest()}"
+    if isinstance(v, (tuple, frozenset)):
+        items = [_constant(x) for x in v]
+        if None in items:
+            return None
+        return f"{type(v).__name__}({','.join(sorted(items) if isinstance(v, frozenset) else items)})"
+    return None
+
+
+def module_constants(sources):
+    """SHA-256 of the module-level constants (:func:`_constant`) of the modules ``sources`` come from: what
+    :func:`source_hash` does not see (a kernel reads ``_DENSE`` or a tuple of sizes from its module's globals).  Part
+    of a stored jit's key (D102), so that an edited constant does not load an executable built with the old one."""
+    h = hashlib.sha256()
+    mods = sorted({obj.__module__ for obj in sources if not isinstance(obj, str)})
+    for name in mods:
+        mod = sys.modules.get(name)
+        for k, v in sorted(vars(mod).items()) if mod is not None else ():
+            text = None if k.startswith("__") else _constant(v)
+            if text is not None:
+                h.update(f"{name}.{k}={text};".encode())
+    return h.hexdigest()
 
 
 def manifest():
@@ -338,12 +370,14 @@ class ShapeKeyed:
     the concrete fallback's; calls under an outer trace get the plain jit (D76).
     """
 
-    def __init__(self, name, fn, sources, static_argnames=(), compiler_options=None):
+    def __init__(self, name, fn, sources, static_argnames=(), compiler_options=None, shipped=True):
         self.name, self.fn, self.sources_fn = name, fn, sources
         self.static_argnames = tuple(static_argnames)
         self.options = _xla.DEFAULT if compiler_options is None else compiler_options  # top-level programs (D76)
         self.jitted = jax.jit(fn, static_argnames=static_argnames)  # under an outer trace
-        self.top = _xla.jit(fn, self.options, static_argnames=static_argnames)  # concrete calls without an export
+        # concrete calls without an export (without options: the same jit, one trace for both uses)
+        self.top = _xla.jit(fn, self.options, static_argnames=static_argnames) if self.options else self.jitted
+        self.shipped = shipped  # False: never exported (the build script does not record it); stored jits only
         self._exports = {}  # key -> (exported callable, rebuild of its flat outputs), or None
         self._keys = {}  # (treedef, shapes and dtypes, static) -> key: the signature hashed once per structure
         KERNELS[name] = self
@@ -393,11 +427,11 @@ class ShapeKeyed:
             # jacfwd / vmap compiles the call at top level anyway (D84)
             return (self.top if _xla.options_allowed() else self.jitted)(*args, **static)
         key = self._key(leaves, tree, static)
-        if RECORDING is not None:
+        if RECORDING is not None and self.shipped:
             RECORDING.setdefault(key, (self, tree, [np.asarray(x) for x in leaves], static))
         found = self._exports.get(key, _MISSING)
         if found is _MISSING:
-            found = self._exports[key] = self._load(key) or self._stored(key, static)
+            found = self._exports[key] = (self.shipped and self._load(key)) or self._stored(key, static)
         if found is None:
             return self.top(*args, **static)
         if isinstance(found, _executables.StoredJit):  # no export for this structure: the jit's stored executable
@@ -423,7 +457,8 @@ class ShapeKeyed:
                 lapack = True
             return lowered.compile(), lapack
 
-        material = repr(("jit", key, source_hash(self.sources()), jax.__version__)).encode()
+        sources = self.sources()
+        material = repr(("jit", key, source_hash(sources), module_constants(sources), jax.__version__)).encode()
         return _executables.StoredJit(key, material, self.options, compile_jit,
                                       lambda *args: top(*args, **static), folder)
 

@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import sys
 import time
 import warnings
 from typing import Any
@@ -168,7 +169,6 @@ def _max_v(theta, n_act, h, D, zeta, family, kind):
     return jnp.sqrt(jnp.max(_v2(_build(family, theta, n_act, D), r, zeta)))
 
 
-@functools.partial(jax.jit, static_argnames=("family", "kind", "n_out", "n_first", "n_in", "samples", "target"))
 def _optimise(theta0, n_act, h0, mu0, mu1, D, zeta, vtol, family, kind, n_out, n_first, n_in, samples=_K_OPT,
               target=0.9995):
     """Batched multi-start: for each problem, the largest band half-width h it can hold V <= vtol on.
@@ -242,7 +242,6 @@ def _optimise(theta0, n_act, h0, mu0, mu1, D, zeta, vtol, family, kind, n_out, n
     return jax.vmap(one)(theta0, n_act, h0, mu0, mu1, D)
 
 
-@functools.partial(jax.jit, static_argnames=("family", "kind"))
 def _exact(theta, n_act, D, zeta, vtol, family, kind):
     """Exact insensitivity (jshape.insensitivity kernel) and band edges, batched."""
     omega = 2.0 * jnp.pi / jnp.sqrt(1.0 - zeta**2)
@@ -262,7 +261,6 @@ def _exact_value(theta, n_act, D, omega, zeta, vtol, family, kind):
     return K.insensitivity_value(_build(family, theta, n_act, D), omega, zeta, vtol, _spec(kind))
 
 
-@functools.partial(jax.jit, static_argnames=("family", "kind", "steps"))
 def _polish(theta, n_act, D, zeta, vtol, family, kind, steps):
     """Ratchet on the exact insensitivity: gradient steps (IFT gradient) kept only if they improve it."""
     omega = 2.0 * jnp.pi / jnp.sqrt(1.0 - zeta**2)
@@ -289,6 +287,25 @@ def _polish(theta, n_act, D, zeta, vtol, family, kind, steps):
         return p, val, acc
 
     return jax.vmap(one)(theta, n_act, D)
+def _front_sources():
+    """What the front's batched kernels are built from (their stored executables' key, D102)."""
+    from .. import types, vibration
+
+    return _exported.module_sources(sys.modules[__name__], K, types, vibration) + (_exported.package_version("optax"),)
+
+
+# the gradient search's batched kernels, called at top level by map_rows: jitted without compiler options (their
+# programs as before), and their executables kept in jshape's store per argument structure (D102): a fresh process
+# runs them without tracing or lowering
+_optimise = _exported.ShapeKeyed(
+    "front_optimise", _optimise, _front_sources, compiler_options={}, shipped=False,
+    static_argnames=("family", "kind", "n_out", "n_first", "n_in", "samples", "target"))
+_exact = _exported.ShapeKeyed("front_exact", _exact, _front_sources, compiler_options={}, shipped=False,
+                              static_argnames=("family", "kind"))
+_polish = _exported.ShapeKeyed("front_polish", _polish, _front_sources, compiler_options={}, shipped=False,
+                               static_argnames=("family", "kind", "steps"))
+
+
 # ============================================================================ seeds from LP solutions
 def _cluster(family, amps, times, gap, n_max):
     """Merge the LP's grid impulses into at most ``n_max`` impulses (same-sign neighbours first)."""
