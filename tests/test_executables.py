@@ -235,3 +235,28 @@ def test_a_kernel_without_a_shipped_export_stores_its_jits_executable(tmp_path):
     for off in ({"JSHAPE_NO_CACHE": "1"}, {"JSHAPE_CACHE_DIR": d, "JSHAPE_NO_EXPORT": "1"}):
         plain = _jit_child(**off)
         assert (plain["source"], plain["traced"], plain["bits"]) == ("jit", 1, first["bits"]), (off, plain)
+
+
+def test_a_stored_jits_key_sees_its_modules_constants_but_not_their_caches(monkeypatch):
+    """D103: an edited module constant (a sample count, a tuple of trial steps, an array) changes a stored jit's key,
+    which the sources' code hash alone would not; a module's cache (a dict or list filled at run time) does not."""
+    import types
+
+    from jshape import _exported
+
+    mod = types.ModuleType("jshape_probe_module")
+    exec("N = 257\nSTEPS = (1.0, 0.1)\nGRID = __import__('numpy').linspace(0, 1, 5)\nCACHE = {}\n"
+         "def kernel(x):\n    return x * N\n", mod.__dict__)
+    monkeypatch.setitem(sys.modules, mod.__name__, mod)
+    base = _exported.module_constants((mod.kernel,))
+    code = _exported.source_hash((mod.kernel,))
+    mod.CACHE["seen"] = 1  # a cache filled at run time: the same key
+    mod.LIST = [1, 2]
+    assert _exported.module_constants((mod.kernel,)) == base
+    for name, value in (("N", 129), ("STEPS", (1.0, 0.01)), ("GRID", np.linspace(0, 1, 6))):
+        old = getattr(mod, name)
+        setattr(mod, name, value)
+        assert _exported.module_constants((mod.kernel,)) != base, name
+        assert _exported.source_hash((mod.kernel,)) == code  # what the code hash cannot see
+        setattr(mod, name, old)
+    assert _exported.module_constants((mod.kernel,)) == base
