@@ -432,13 +432,12 @@ class ShapeKeyed:
         found = self._exports.get(key, _MISSING)
         if found is _MISSING:
             found = self._exports[key] = (self.shipped and self._load(key)) or self._stored(key, static)
-        if found is None:
-            return self.top(*args, **static)
-        if isinstance(found, _executables.StoredJit):  # no export for this structure: the jit's stored executable
-            # a weak-typed leaf (a Python scalar) traces another program under the same key: the jit decides
+        if found is None or isinstance(found, _executables.StoredJit):
+            # the jit, or its stored executable (D102), of the call's leaves as an export takes them: a Python scalar
+            # (weak-typed) would trace another program under the same key
             if any(type(x) in (bool, int, float, complex) or getattr(x, "weak_type", False) for x in leaves):
-                return self.top(*args, **static)
-            return found(*args)
+                args = jax.tree_util.tree_unflatten(tree, [_strong(x) for x in leaves])
+            return self.top(*args, **static) if found is None else found(*args)
         fn, rebuild = found
         return rebuild(fn(*[x if isinstance(x, jax.Array) else np.asarray(x) for x in leaves]))
 
@@ -461,6 +460,11 @@ class ShapeKeyed:
         material = repr(("jit", key, source_hash(sources), module_constants(sources), jax.__version__)).encode()
         return _executables.StoredJit(key, material, self.options, compile_jit,
                                       lambda *args: top(*args, **static), folder)
+
+
+def _strong(x):
+    """A weak-typed leaf (a Python scalar, a weak jax scalar) as the NumPy value an export receives."""
+    return np.asarray(x) if type(x) in (bool, int, float, complex) or getattr(x, "weak_type", False) else x
 
 
 def _dtype(x):

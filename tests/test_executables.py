@@ -195,9 +195,11 @@ for a, b in zip(jax.tree_util.tree_leaves(out), jax.tree_util.tree_leaves(ref)):
 assert jax.tree_util.tree_structure(out) == jax.tree_util.tree_structure(ref)
 placed = sorted(str(d) for a in jax.tree_util.tree_leaves(out) for d in a.devices())
 n_traced = len(traces)
-k(x, (1.5, pair[1]), scale=0.25)  # a Python scalar leaf (weak type) traces its own program: the plain jit
+weak = k(x, (1.5, pair[1]), scale=0.25)  # a Python scalar leaf: run as the NumPy value an export gets, no trace
+same = all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(jax.tree_util.tree_leaves(weak),
+                                                                        jax.tree_util.tree_leaves(out)))
 print("CHILD " + json.dumps({"source": stored[0].source if stored else "jit", "traced": n_traced,
-                             "traced_weak": len(traces) - n_traced, "devices": sorted(set(placed)),
+                             "traced_weak": len(traces) - n_traced, "weak_same": same, "devices": sorted(set(placed)),
                              "bits": [np.asarray(a).tobytes().hex() for a in jax.tree_util.tree_leaves(out)],
                              "stats": {k_: _executables.STATS[k_] for k_ in ("loads", "stored", "relocated")}}))
 """
@@ -216,14 +218,15 @@ def test_a_kernel_without_a_shipped_export_stores_its_jits_executable(tmp_path):
     """D102: a shape-keyed kernel called with a structure no export ships stores its jit's executable; a later
     process loads it without tracing (the kernel's Python body does not run) and gets the jit's bits, also onto a
     second device (D81); a damaged entry is compiled again; with the store off it is the plain jit, the same bits; a
-    weak-typed (Python scalar) leaf, which traces another program under the same key, goes to the jit."""
+    Python-scalar leaf (weak-typed: another program under the same key) runs as the NumPy value an export gets:
+    the same program and bits, not traced again."""
     d = str(tmp_path / "cache")
     first = _jit_child(JSHAPE_CACHE_DIR=d)
     assert (first["source"], first["traced"], first["stats"]["stored"]) == ("compiled", 1, 1), first
     (entry,) = (tmp_path / "cache" / _executables.SUBDIR).glob("jit_probe-*.bin")
     second = _jit_child(JSHAPE_CACHE_DIR=d)
     assert (second["source"], second["traced"], second["stats"]["loads"]) == ("store", 0, 1), second
-    assert second["bits"] == first["bits"] and second["traced_weak"] == first["traced_weak"] == 1
+    assert second["bits"] == first["bits"]
     # two devices are another machine for the store (its key has the devices): compiled for the first, then
     # loaded onto the second for a call committed there
     moved = _jit_child(JSHAPE_CACHE_DIR=d, XLA_FLAGS="--xla_force_host_platform_device_count=2")
@@ -235,6 +238,8 @@ def test_a_kernel_without_a_shipped_export_stores_its_jits_executable(tmp_path):
     for off in ({"JSHAPE_NO_CACHE": "1"}, {"JSHAPE_CACHE_DIR": d, "JSHAPE_NO_EXPORT": "1"}):
         plain = _jit_child(**off)
         assert (plain["source"], plain["traced"], plain["bits"]) == ("jit", 1, first["bits"]), (off, plain)
+    for run in (first, second, moved, third, plain):  # the Python-scalar call: the same program, not traced again
+        assert run["weak_same"] and run["traced_weak"] == 0, run
 
 
 def test_a_stored_jits_key_sees_its_modules_constants_but_not_their_caches(monkeypatch):
