@@ -133,12 +133,18 @@ TASKS = {
     "command": ("one optimize_command (1.5 T_d, max_segments = 4)",
                 "import numpy as np; from jshape import design; "
                 "design.optimize_command(1.5 * 2 * np.pi / 4.789, omega=4.789, max_segments=4)", "2"),
+    "command8": ("one optimize_command, every default (8 slots)",
+                 "import numpy as np; from jshape import design; "
+                 "design.optimize_command(1.5 * 2 * np.pi / 4.789, omega=4.789, on_fail='ignore')", "2"),
+    "front2": ("pareto_front at [0.7, 1.3] T_d (gradient search)",
+               "from jshape import design; design.pareto_front('positive', [0.7, 1.3], vtol=0.05)", None),
     "readme": ("the README's Python examples, end to end", None, "3"),
     "table": ("a one-off 301-zeta EI table (solve_batch)",
               "import numpy as np; from jshape import design; "
               "design.solve_batch('ei', 1.0, np.linspace(0.0, 0.3, 301), 0.05)", None),
 }
-COLD_TARGETS = {"import": "1.1", "solve": "3", "front": "5", "command": "5", "readme": "8", "table": None}
+COLD_TARGETS = {"import": "1.1", "solve": "3", "front": "5", "command": "5", "command8": "5", "front2": None,
+                "readme": "8", "table": None}
 #: The suite's target (issue 9's table: warm cache, seconds on 2 cores; no cold target).
 SUITE_TARGET_S = 180.0
 SUITE_CMD = [sys.executable, "-m", "pytest", "-q", "-n", "auto", "-p", "no:cacheprovider", "-p", "_suite_split"]

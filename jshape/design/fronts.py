@@ -287,6 +287,8 @@ def _polish(theta, n_act, D, zeta, vtol, family, kind, steps):
         return p, val, acc
 
     return jax.vmap(one)(theta, n_act, D)
+
+
 def _front_sources():
     """What the front's batched kernels are built from (their stored executables' key, D102)."""
     from .. import types, vibration
