@@ -380,6 +380,7 @@ class ShapeKeyed:
         self.shipped = shipped  # False: never exported (the build script does not record it); stored jits only
         self._exports = {}  # key -> (exported callable, rebuild of its flat outputs), or None
         self._keys = {}  # (treedef, shapes and dtypes, static) -> key: the signature hashed once per structure
+        self._stored_jits = {}  # (key, weak-typed leaves) -> the jit's stored executable (D102), or None
         KERNELS[name] = self
 
     def sources(self):
@@ -431,18 +432,20 @@ class ShapeKeyed:
             RECORDING.setdefault(key, (self, tree, [np.asarray(x) for x in leaves], static))
         found = self._exports.get(key, _MISSING)
         if found is _MISSING:
-            found = self._exports[key] = (self.shipped and self._load(key)) or self._stored(key, static)
-        if found is None or isinstance(found, _executables.StoredJit):
-            # the jit, or its stored executable (D102), of the call's leaves as an export takes them: a Python scalar
-            # (weak-typed) would trace another program under the same key
-            if any(type(x) in (bool, int, float, complex) or getattr(x, "weak_type", False) for x in leaves):
-                args = jax.tree_util.tree_unflatten(tree, [_strong(x) for x in leaves])
-            return self.top(*args, **static) if found is None else found(*args)
+            found = self._exports[key] = self._load(key) if self.shipped else None
+        if found is None:  # no export: the jit, or its executable from jshape's store (D102)
+            # weak-typed leaves (Python scalars) trace another program than strong ones under the same key
+            weak = tuple(i for i, x in enumerate(leaves) if _weak(x))
+            stored = self._stored_jits.get((key, weak), _MISSING)
+            if stored is _MISSING:
+                stored = self._stored_jits[key, weak] = self._stored(key, weak, static)
+            return self.top(*args, **static) if stored is None else stored(*args)
         fn, rebuild = found
         return rebuild(fn(*[x if isinstance(x, jax.Array) else np.asarray(x) for x in leaves]))
 
-    def _stored(self, key, static):
-        """The jit's executable for the structure ``key`` in jshape's store (D102), or None (no store)."""
+    def _stored(self, key, weak, static):
+        """The jit's executable for the structure ``key`` (``weak``: the weak-typed leaves) in jshape's store (D102),
+        or None (no store)."""
         folder = _executables.directory()
         if folder is None or os.environ.get("JSHAPE_NO_EXPORT", "") in ("1", "true", "True"):
             return None
@@ -457,14 +460,14 @@ class ShapeKeyed:
             return lowered.compile(), lapack
 
         sources = self.sources()
-        material = repr(("jit", key, source_hash(sources), module_constants(sources), jax.__version__)).encode()
+        material = repr(("jit", key, weak, source_hash(sources), module_constants(sources), jax.__version__)).encode()
         return _executables.StoredJit(key, material, self.options, compile_jit,
                                       lambda *args: top(*args, **static), folder)
 
 
-def _strong(x):
-    """A weak-typed leaf (a Python scalar, a weak jax scalar) as the NumPy value an export receives."""
-    return np.asarray(x) if type(x) in (bool, int, float, complex) or getattr(x, "weak_type", False) else x
+def _weak(x):
+    """A weak-typed leaf: a Python scalar, or a jax array marked weak."""
+    return type(x) in (bool, int, float, complex) or bool(getattr(x, "weak_type", False))
 
 
 def _dtype(x):

@@ -35,6 +35,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import sys
 import time
 from typing import Callable, Optional, Sequence
 
@@ -43,6 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from . import _exported
 from . import klipper as K
 from .spectrum import Spectrum
 
@@ -190,7 +192,6 @@ def _all_metrics(A, T, f, p, thr, all_v, zetas, box_w, box_z):
     return r_last, r_cent, sm, ma, box
 
 
-@functools.partial(jax.jit, static_argnames=("chunk",))
 def _metrics_batch(A, T, f, p, thr, all_v, zetas, box_w, box_z, chunk=2048):
     """Metrics of shapers (S, n), S a multiple of ``chunk``, evaluated chunk by chunk (bounded memory)."""
     S = A.shape[0]
@@ -200,7 +201,6 @@ def _metrics_batch(A, T, f, p, thr, all_v, zetas, box_w, box_z, chunk=2048):
     return tuple(o.reshape(S) for o in out)
 
 
-@functools.partial(jax.jit, static_argnames=("chunk",))
 def _quick_batch(A, T, f, p, thr, all_v, zetas, chunk=4096):
     S = A.shape[0]
     Ac = A.reshape(S // chunk, chunk, A.shape[1])
@@ -211,6 +211,19 @@ def _quick_batch(A, T, f, p, thr, all_v, zetas, chunk=4096):
         return _hinge(absP * jnp.exp(-lam_re * at[1][..., -1][..., None, None]), p, thr, all_v)
 
     return jax.lax.map(one, (Ac, Tc)).reshape(S)
+
+
+def _kernel_sources():
+    """What the calibration's batched kernels are built from (their stored executables' key, D102)."""
+    return _exported.module_sources(sys.modules[__name__], K) + (_exported.package_version("optax"),)
+
+
+# batched kernels called at top level: jitted without compiler options (their programs as before) and kept in
+# jshape's store per argument structure (D102), so a later ``jshape calibrate`` neither traces nor lowers them
+_metrics_batch = _exported.ShapeKeyed("calibrate_metrics", _metrics_batch, _kernel_sources, static_argnames=("chunk",),
+                                      compiler_options={}, shipped=False)
+_quick_batch = _exported.ShapeKeyed("calibrate_quick", _quick_batch, _kernel_sources, static_argnames=("chunk",),
+                                    compiler_options={}, shipped=False)
 
 
 class _Problem:
@@ -450,9 +463,8 @@ def _inverse(A, T, budget, min_amp):
     return z, g, np.log(frac / (1 - frac)), n
 
 
-@functools.partial(jax.jit, static_argnames=("fixed_rule",))
 def _optimise(z0, g0, s0, ns, budget, f, p, thr, all_v, zetas, box_w, box_z, targets, scales, s_ref, lr,
-              steps, objective, fixed_rule, min_amp):
+              steps, objective, min_amp, fixed_rule="none"):
     """Adam on objective + exact penalty per start (vmapped); returns the best feasible iterate of each.
 
     ``steps`` is traced (a ``fori_loop`` bound), so every step count shares one compiled kernel.
@@ -502,6 +514,11 @@ def _optimise(z0, g0, s0, ns, budget, f, p, thr, all_v, zetas, box_w, box_z, tar
 
     return jax.vmap(one)(z0, g0, s0, ns)
 
+
+# (``min_amp`` positional where the keyword call passed it last: the same dynamic arguments in the same order, so the
+# same program as the plain jit's)
+_optimise = _exported.ShapeKeyed("calibrate_optimise", _optimise, _kernel_sources, static_argnames=("fixed_rule",),
+                                 compiler_options={}, shipped=False)
 
 # ------------------------------------------------------------------ public API
 def robust_boxes(modes, psd_freqs=None, psd=None, k=2.0):
@@ -675,7 +692,7 @@ def design(spectrum: Spectrum, *, modes: Sequence = (), objective="smoothing", k
         Np = np.concatenate([np.asarray(N), np.repeat(N[-1], padn)])
         Aout, Tout, bobj = _optimise(jnp.asarray(Zp), jnp.asarray(Gp), jnp.asarray(Sp), jnp.asarray(Np), budget,
                                      *prob.args, tvec, scales, float(s_ref), float(lr), int(steps),
-                                     objective == "max_accel", fixed_rule=rule, min_amp=MIN_AMPLITUDE)
+                                     objective == "max_accel", MIN_AMPLITUDE, fixed_rule=rule)
         Aout, Tout, bobj = np.asarray(Aout), np.asarray(Tout), np.asarray(bobj)
         r1, r2, sm, ma, box = prob.metrics(Aout, Tout)  # re-check every target outside the optimiser
         ok = _feasible(r1, r2, box, sm, targets) & np.isfinite(bobj) & (np.max(Tout, axis=1) <= budget * (1 + 1e-9))

@@ -181,27 +181,29 @@ def kernel(x, pair, scale):  # a kernel with no shipped export: its jit's execut
     traces.append(1)  # runs at trace time only
     return {"y": jnp.cos(x) * pair[0] + scale, "z": (jnp.sum(pair[1] * x), x[::-1] ** 2)}
 k = _exported.ShapeKeyed("jit_probe", kernel, lambda: (kernel,), static_argnames=("scale",))
-x = np.linspace(0.0, 2.0, 9)
-pair = (np.float64(1.5), np.arange(9.0))
-out = k(x, pair, scale=0.25)
-if len(jax.devices()) > 1:  # then committed to the second device: the stored executable loaded onto it (D81)
-    x, pair = jax.device_put((x, pair), jax.devices()[1])
+def main():  # locals, not module constants (a stored jit's key hashes its module's constants, D103)
+    x = np.linspace(0.0, 2.0, 9)
+    pair = (np.float64(1.5), np.arange(9.0))
     out = k(x, pair, scale=0.25)
-stored = [v for v in k._exports.values() if isinstance(v, _executables.StoredJit)]
-xs = np.asarray(x)
-ref = {"y": np.cos(xs) * 1.5 + 0.25, "z": (np.sum(np.arange(9.0) * xs), xs[::-1] ** 2)}
-for a, b in zip(jax.tree_util.tree_leaves(out), jax.tree_util.tree_leaves(ref)):
-    np.testing.assert_allclose(np.asarray(a), b, rtol=1e-15, atol=1e-15)
-assert jax.tree_util.tree_structure(out) == jax.tree_util.tree_structure(ref)
-placed = sorted(str(d) for a in jax.tree_util.tree_leaves(out) for d in a.devices())
-n_traced = len(traces)
-weak = k(x, (1.5, pair[1]), scale=0.25)  # a Python scalar leaf: run as the NumPy value an export gets, no trace
-same = all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(jax.tree_util.tree_leaves(weak),
-                                                                        jax.tree_util.tree_leaves(out)))
-print("CHILD " + json.dumps({"source": stored[0].source if stored else "jit", "traced": n_traced,
-                             "traced_weak": len(traces) - n_traced, "weak_same": same, "devices": sorted(set(placed)),
-                             "bits": [np.asarray(a).tobytes().hex() for a in jax.tree_util.tree_leaves(out)],
-                             "stats": {k_: _executables.STATS[k_] for k_ in ("loads", "stored", "relocated")}}))
+    if len(jax.devices()) > 1:  # then committed to the second device: the stored executable loaded onto it (D81)
+        x, pair = jax.device_put((x, pair), jax.devices()[1])
+        out = k(x, pair, scale=0.25)
+    xs = np.asarray(x)
+    ref = {"y": np.cos(xs) * 1.5 + 0.25, "z": (np.sum(np.arange(9.0) * xs), xs[::-1] ** 2)}
+    for a, b in zip(jax.tree_util.tree_leaves(out), jax.tree_util.tree_leaves(ref)):
+        np.testing.assert_allclose(np.asarray(a), b, rtol=1e-15, atol=1e-15)
+    assert jax.tree_util.tree_structure(out) == jax.tree_util.tree_structure(ref)
+    placed = sorted(str(d) for a in jax.tree_util.tree_leaves(out) for d in a.devices())
+    n_traced = len(traces)
+    weak = k(x, (1.5, pair[1]), scale=0.25)  # a Python scalar leaf (weak-typed): its own program, stored on its own
+    np.testing.assert_allclose(np.asarray(weak["y"]), ref["y"], rtol=1e-15, atol=1e-15)
+    stored = [v for v in k._stored_jits.values() if v is not None]
+    print("CHILD " + json.dumps({"source": stored[0].source if stored else "jit", "traced": n_traced,
+                                 "traced_weak": len(traces) - n_traced, "n_stored": len(stored),
+                                 "devices": sorted(set(placed)),
+                                 "bits": [np.asarray(a).tobytes().hex() for a in jax.tree_util.tree_leaves(out)],
+                                 "stats": {k_: _executables.STATS[k_] for k_ in ("loads", "stored", "relocated")}}))
+main()
 """
 
 
@@ -218,28 +220,30 @@ def test_a_kernel_without_a_shipped_export_stores_its_jits_executable(tmp_path):
     """D102: a shape-keyed kernel called with a structure no export ships stores its jit's executable; a later
     process loads it without tracing (the kernel's Python body does not run) and gets the jit's bits, also onto a
     second device (D81); a damaged entry is compiled again; with the store off it is the plain jit, the same bits; a
-    Python-scalar leaf (weak-typed: another program under the same key) runs as the NumPy value an export gets:
-    the same program and bits, not traced again."""
+    Python-scalar leaf (weak-typed: another program under the same structure) has an entry of its own."""
     d = str(tmp_path / "cache")
     first = _jit_child(JSHAPE_CACHE_DIR=d)
-    assert (first["source"], first["traced"], first["stats"]["stored"]) == ("compiled", 1, 1), first
-    (entry,) = (tmp_path / "cache" / _executables.SUBDIR).glob("jit_probe-*.bin")
+    assert (first["source"], first["traced"], first["stats"]["stored"]) == ("compiled", 1, 2), first
+    entries = sorted((tmp_path / "cache" / _executables.SUBDIR).glob("jit_probe-*.bin"))
+    assert len(entries) == 2  # the strong and the weak-typed call's programs
     second = _jit_child(JSHAPE_CACHE_DIR=d)
-    assert (second["source"], second["traced"], second["stats"]["loads"]) == ("store", 0, 1), second
+    assert (second["source"], second["traced"], second["stats"]["loads"]) == ("store", 0, 2), second
     assert second["bits"] == first["bits"]
     # two devices are another machine for the store (its key has the devices): compiled for the first, then
     # loaded onto the second for a call committed there
     moved = _jit_child(JSHAPE_CACHE_DIR=d, XLA_FLAGS="--xla_force_host_platform_device_count=2")
     assert (moved["source"], moved["traced"], moved["bits"]) == ("compiled", 1, first["bits"]), moved
     assert moved["stats"]["relocated"] == 1 and moved["devices"] == [str(jax.devices()[0]).replace("0", "1")], moved
-    entry.write_bytes(entry.read_bytes()[:100])  # damaged: removed, compiled again, stored whole
+    for entry in entries:
+        entry.write_bytes(entry.read_bytes()[:100])  # damaged: removed, compiled again, stored whole
     third = _jit_child(JSHAPE_CACHE_DIR=d)
     assert (third["source"], third["traced"], third["bits"]) == ("compiled", 1, first["bits"]), third
     for off in ({"JSHAPE_NO_CACHE": "1"}, {"JSHAPE_CACHE_DIR": d, "JSHAPE_NO_EXPORT": "1"}):
         plain = _jit_child(**off)
         assert (plain["source"], plain["traced"], plain["bits"]) == ("jit", 1, first["bits"]), (off, plain)
-    for run in (first, second, moved, third, plain):  # the Python-scalar call: the same program, not traced again
-        assert run["weak_same"] and run["traced_weak"] == 0, run
+    # the Python-scalar call is another program (weak types): stored beside the first, loaded by the next process
+    assert (first["traced_weak"], first["n_stored"], second["traced_weak"], second["n_stored"]) == (1, 2, 0, 2)
+    assert plain["traced_weak"] == 1 and plain["n_stored"] == 0
 
 
 def test_a_stored_jits_key_sees_its_modules_constants_but_not_their_caches(monkeypatch):
