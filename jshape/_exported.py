@@ -102,6 +102,15 @@ def module_sources(*modules):
     return tuple(out)
 
 
+def module_sources_of(*names):
+    """A ``sources`` callable for :class:`ShapeKeyed`: :func:`module_sources` of the modules ``names`` (dotted),
+    imported when it is called.  Not a function of those modules, so it adds nothing to their own hashes (a kernel
+    module that other exports hash stays as it was)."""
+    import importlib
+
+    return functools.partial(lambda ns: module_sources(*(importlib.import_module(n) for n in ns)), tuple(names))
+
+
 def _constant(v):
     """A canonical text of an immutable module-level constant (numbers, strings, NumPy arrays, and tuples and
     frozensets of them), or None for anything else (dicts, lists and sets are left out: modules keep their caches

@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .types import Shaper
+from . import _exported
 from . import validation as _v
 from ._sharding import mesh as _mesh, resolve_devices
 from ._kernels import pole, vibration_at_pole as _vibration_at_pole
@@ -105,7 +106,6 @@ def _evaluate(x, w_flat, z_flat, chunk_size, n_devices):
     return out.reshape(-1)[:n]
 
 
-@jax.jit
 def _evaluate_block(x, w, z):
     """V at one block of (omega, zeta) pairs, a top-level program (:func:`_evaluate_host`)."""
     return jax.vmap(lambda l: _vibration_at_pole(x, l))(pole(w, z))
@@ -128,7 +128,6 @@ def _evaluate_host(x, w_flat, z_flat, chunk_size):
     return np.concatenate([np.asarray(o) for o in out])[:n]
 
 
-@functools.partial(jax.jit, static_argnames=("n", "block", "zeta_batch"))
 def _evaluate_uniform(shaper, w0, dw, zetas, n, block, zeta_batch):
     """V of an impulse shaper on the uniform grid omega_k = w0 + k dw, k < n, for each zeta.
 
@@ -152,6 +151,14 @@ def _evaluate_uniform(shaper, w0, dw, zetas, n, block, zeta_batch):
         return (jnp.abs(p) / jnp.abs(jnp.sum(amps))).reshape(-1)[:n]
 
     return jax.lax.map(one, zetas, batch_size=zeta_batch)
+
+
+# top-level programs of the curves and surfaces, jitted without compiler options (their programs as before) and
+# kept in jshape's store per argument structure (D102, D105): a later process neither traces nor lowers them
+_SOURCES = _exported.module_sources_of("jshape.vibration", "jshape._kernels", "jshape.types", "jshape.commands")
+_evaluate_block = _exported.ShapeKeyed("curve_block", _evaluate_block, _SOURCES, compiler_options={}, shipped=False)
+_evaluate_uniform = _exported.ShapeKeyed("curve_uniform", _evaluate_uniform, _SOURCES, compiler_options={},
+                                         shipped=False, static_argnames=("n", "block", "zeta_batch"))
 
 
 def _uniform_grid(omegas):
@@ -195,7 +202,7 @@ def sensitivity_surface(x, omegas, zetas, *, chunk_size=65536, shard=False):
         # one damping ratio (or a few, for short grids) per step keeps the factors in cache:
         # measured 6.3 ms per 64 x 4096 ZVDDD surface with 1 per step, 11.7 ms with all 64 at once
         zeta_batch = max(1, min(z.shape[0], chunk_size // n, 8192 // n))
-        return _evaluate_uniform(x, uniform[0], uniform[1], z, n, block, zeta_batch)
+        return _evaluate_uniform(x, uniform[0], uniform[1], z, n=n, block=block, zeta_batch=zeta_batch)
     if nd == 1 and not _v.is_traced((x, omegas, zetas)):
         ww, zz = np.broadcast_arrays(np.asarray(w)[None, :], np.asarray(z)[:, None])
         return _v.device_arrays(_evaluate_host(x, ww.reshape(-1), zz.reshape(-1), chunk_size).reshape(ww.shape))[0]
