@@ -33,7 +33,6 @@ duration budget, (c) the no-decay-credit vibration as a constraint as well as a 
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 import sys
 import time
@@ -519,6 +518,7 @@ def _optimise(z0, g0, s0, ns, budget, f, p, thr, all_v, zetas, box_w, box_z, tar
 # same program as the plain jit's)
 _optimise = _exported.ShapeKeyed("calibrate_optimise", _optimise, _kernel_sources, static_argnames=("fixed_rule",),
                                  compiler_options={}, shipped=False)
+
 
 # ------------------------------------------------------------------ public API
 def robust_boxes(modes, psd_freqs=None, psd=None, k=2.0):
