@@ -32,18 +32,20 @@ def numpy_vibration(amplitudes, times, omega, zeta):
 
 @pytest.fixture
 def subprocess_cache_dir(request, tmp_path):
-    """A ``JSHAPE_CACHE_DIR`` for a test's child processes whose executable store (D78) starts empty but whose JAX
-    entries outlive the run: a folder of its own inside the suite's jshape cache directory, so a later run of the
-    suite reads what this one compiled (the children's device layouts -- 4 forced devices, 2 processes -- share no
-    entry with the workers').  Without a jshape-configured cache (``JSHAPE_NO_CACHE``, the user's own JAX cache) a
-    fresh temporary folder.  JAX's bounded cache of the parent only scans its own top level, so the folder is
-    bounded by the children's own cache (jshape configures the same 2 GiB bound there)."""
-    import shutil
-
-    from jshape import _cache, _executables
+    """A ``JSHAPE_CACHE_DIR`` for a test's child processes whose store (D78) starts without the shipped exports'
+    executables but whose other entries outlive the run -- JAX's, and the stored jits of structures no export ships
+    (D102) --: a folder of its own inside the suite's jshape cache directory, so a later run of the suite reads what
+    this one compiled (the children's device layouts -- 4 forced devices, 2 processes -- share no entry with the
+    workers').  Without a jshape-configured cache (``JSHAPE_NO_CACHE``, the user's own JAX cache) a fresh temporary
+    folder.  JAX's bounded cache of the parent only scans its own top level, so the folder is bounded by the
+    children's own cache (jshape configures the same 2 GiB bound there)."""
+    from jshape import _cache, _executables, _exported
 
     if _cache.OWN_DIR is None:
         return tmp_path / "cache"
     folder = Path(_cache.OWN_DIR) / "jshape-tests" / request.node.name
-    shutil.rmtree(folder / _executables.SUBDIR, ignore_errors=True)
+    shipped = set(_exported.manifest())
+    for entry in (folder / _executables.SUBDIR).glob("*.bin"):  # "<export key>-<32 hex digits>.bin"
+        if entry.name.rsplit("-", 1)[0] in shipped:
+            entry.unlink(missing_ok=True)
     return folder
