@@ -28,6 +28,7 @@ import json
 import os
 import re
 import sys
+import threading
 from pathlib import Path
 
 import jax
@@ -390,6 +391,7 @@ class ShapeKeyed:
         self._exports = {}  # key -> (exported callable, rebuild of its flat outputs), or None
         self._keys = {}  # (treedef, shapes and dtypes, static) -> key: the signature hashed once per structure
         self._stored_jits = {}  # (key, weak-typed leaves) -> the jit's stored executable (D102), or None
+        self._lock = threading.Lock()
         KERNELS[name] = self
 
     def sources(self):
@@ -447,7 +449,10 @@ class ShapeKeyed:
             weak = tuple(i for i, x in enumerate(leaves) if _weak(x))
             stored = self._stored_jits.get((key, weak), _MISSING)
             if stored is _MISSING:
-                stored = self._stored_jits[key, weak] = self._stored(key, weak, static)
+                with self._lock:  # one entry per structure when row blocks arrive from several threads at once
+                    stored = self._stored_jits.get((key, weak), _MISSING)
+                    if stored is _MISSING:
+                        stored = self._stored_jits[key, weak] = self._stored(key, weak, static)
             return self.top(*args, **static) if stored is None else stored(*args)
         fn, rebuild = found
         return rebuild(fn(*[x if isinstance(x, jax.Array) else np.asarray(x) for x in leaves]))
