@@ -373,7 +373,11 @@ class ShapeKeyed:
     dtypes and the static arguments).  At run time a concrete call whose key is
     in the manifest with a current fingerprint runs the export (no tracing);
     anything else -- a new structure, tracers, a stale export -- runs the jitted
-    function, with the same results (tests/test_exported.py checks both).
+    function, with the same results (tests/test_exported.py checks both); a
+    concrete call of a structure without an export runs the jit's own executable
+    from jshape's store when there is one (:class:`jshape._executables.StoredJit`,
+    D102: traced and compiled once per machine).  ``shipped=False``: a kernel
+    never exported (the build script does not record it), stored jits only.
     ``sources`` is a zero-argument function returning what the program is built
     from (see :func:`source_hash`).  ``compiler_options`` (default
     :data:`jshape._xla.DEFAULT`) compile its top-level programs, the export's and
