@@ -407,9 +407,11 @@ class ShapeKeyed:
 
     def _key(self, leaves, tree, static):
         try:  # a structure met before: no signature string, no SHA-256 (~0.1 ms of every call otherwise)
-            memo = (tree, tuple((x.shape, x.dtype) for x in leaves), tuple(sorted(static.items())))
+            # a Python scalar by its type (its signature, () and the dtype NumPy gives it, follows from the type)
+            memo = (tree, tuple((x.shape, x.dtype) if hasattr(x, "dtype") else type(x) for x in leaves),
+                    tuple(sorted(static.items())))
             return self._keys[memo]
-        except (AttributeError, TypeError):  # a leaf without shape or dtype (a Python scalar), an unhashable static
+        except (AttributeError, TypeError):  # a leaf with a dtype but no shape, an unhashable static
             memo = None
         except KeyError:
             pass
