@@ -109,7 +109,10 @@ def module_sources_of(*names):
     module that other exports hash stays as it was)."""
     import importlib
 
-    return functools.partial(lambda ns: module_sources(*(importlib.import_module(n) for n in ns)), tuple(names))
+    def sources():
+        return module_sources(*(importlib.import_module(n) for n in names))
+
+    return sources
 
 
 def _constant(v):
