@@ -26,7 +26,7 @@ r = design.solve("zv", omega, zeta)
 wd, K = omega * math.sqrt(1 - zeta**2), math.exp(-zeta * math.pi / math.sqrt(1 - zeta**2))
 t, a = [float(x) for x in r.shaper.times], [float(x) for x in r.shaper.amplitudes]
 assert abs(t[1] - t[0] - math.pi / wd) < 1e-12 and abs(a[0] - 1 / (1 + K)) < 1e-12, (t, a)
-fn = _exported._LOADED.get("solve_lanes_small")
+fn = _exported._LOADED.get("solve_lanes_tiny")
 print("CHILD " + json.dumps({"source": getattr(fn, "source", "jit"), "bits": [x.hex() for x in t + a]}))
 """
 
@@ -45,7 +45,7 @@ def test_a_second_process_runs_the_stored_executable_with_the_same_bits(tmp_path
     d = tmp_path / "cache"
     first = _child(JSHAPE_CACHE_DIR=str(d))
     assert first["source"] == "compiled"
-    (entry,) = (d / _executables.SUBDIR).glob("solve_lanes_small-*.bin")
+    (entry,) = (d / _executables.SUBDIR).glob("solve_lanes_tiny-*.bin")
     size = entry.stat().st_size
     second = _child(JSHAPE_CACHE_DIR=str(d))
     assert second == {"source": "store", "bits": first["bits"]}
@@ -155,7 +155,7 @@ def test_warmup_stores_what_later_processes_load(tmp_path):
     their real callers use: a later process running a solve and an insensitivity loads both from the store."""
     env = {k: v for k, v in os.environ.items() if k not in ("JSHAPE_CACHE_DIR", "JSHAPE_NO_CACHE", "JSHAPE_NO_EXPORT")}
     env["JSHAPE_CACHE_DIR"] = str(tmp_path / "cache")
-    keys = "solve_lanes_small,all_kinds-53ff06f845588f51"  # the family kernel of a solve, the band scan of ZV
+    keys = "solve_lanes_tiny,all_kinds-53ff06f845588f51"  # the family kernel of a solve, the band scan of ZV
     cmd = [sys.executable, "-m", "jshape", "warmup", "--kernels", keys]
     first = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
     assert first.returncode == 0, first.stderr[-3000:]
@@ -165,7 +165,7 @@ def test_warmup_stores_what_later_processes_load(tmp_path):
     child = subprocess.run([sys.executable, "-c", WARMED], capture_output=True, text=True, timeout=300, env=env)
     assert child.returncode == 0, child.stderr[-3000:]
     sources = json.loads(next(s for s in child.stdout.splitlines() if s.startswith("CHILD "))[6:])
-    assert sources["solve_lanes_small"] == sources["all_kinds-53ff06f845588f51"] == "store", sources
+    assert sources["solve_lanes_tiny"] == sources["all_kinds-53ff06f845588f51"] == "store", sources
     off = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=dict(env, JSHAPE_NO_CACHE="1"))
     lines = off.stderr.strip().splitlines()
     assert off.returncode == 2 and len(lines) == 1 and lines[0].startswith("jshape: error: warmup needs"), off.stderr

@@ -70,3 +70,22 @@ def test_written_out_jacobian_matches_autodiff(name):
         np.testing.assert_allclose(J, ref, rtol=0, atol=1e-13 * scale)
         np.testing.assert_array_equal(J[:m][:, ~act], 0.0)
         np.testing.assert_array_equal(J[m:], np.eye(act.size)[~act])
+
+
+def test_every_family_uses_the_smallest_tier_that_holds_it_and_every_tier_serves_one():
+    """D106: a family's spec is sized for the first tier of TIERS (smallest first) whose impulses, features and free
+    frequencies hold the family's Problem, and no smaller tier does; every tier is some family's (a tier nobody uses
+    would ship four exports for nothing).  Counted from the Problems themselves, not from the specs."""
+    sizes = list(P.TIERS.values())
+    assert all(all(a < b for a, b in zip(s, t)) for s, t in zip(sizes, sizes[1:])), sizes  # strictly growing
+    used = set()
+    for name, fam in R.FAMILIES.items():
+        p = fam.problem
+        need = (p.n, len(P._features_of(p)), p.n_free)
+        fits = [t for t, s in P.TIERS.items() if all(a <= b for a, b in zip(need, s))]
+        spec = P.family_spec(fam)
+        n, f, fr, m = P.spec_sizes(spec)
+        assert P.tier_of_spec(spec) == fits[0] and (n, f, fr) == P.TIERS[fits[0]], (name, need, fits)
+        assert m == n + (n - 1) + fr and int(np.asarray(spec.x_act).sum()) == p.n_unknowns, name
+        used.add(fits[0])
+    assert used == set(P.TIERS), used

@@ -29,10 +29,11 @@ import numpy as np
 from ..types import pytree_dataclass
 from . import constraints as C
 
-#: Size tiers (impulses, features, free frequencies): every family uses the smallest that fits, so the small
-#: families (ZV ... ZVDDD, EI, PS/UM ZV, ZVD, EI) do not pay for 3H-EI's 9 impulses and 7 features.  Two tiers,
-#: two compiled kernels (docs/decisions.md D18).
-TIERS = {"small": (5, 4, 2), "large": (9, 7, 6)}
+#: Size tiers (impulses, features, free frequencies), smallest first: every family uses the smallest that fits, so
+#: ZV does not pay for 3H-EI's 9 impulses and 7 features -- tiny: ZV, ZVD, PS/UM ZV (6 unknowns); small: ZVDD,
+#: ZVDDD, EI, PS/UM ZVD and EI (11); medium: 2H-EI and PS/UM ZVDD and 2H-EI (17); large: 3H-EI, PS/UM ZVDDD and
+#: 3H-EI (23).  One compiled kernel per tier (docs/decisions.md D18, D106).
+TIERS = {"tiny": (3, 2, 1), "small": (5, 4, 2), "medium": (7, 5, 4), "large": (9, 7, 6)}
 N_MAX, F_MAX, FREE_MAX = TIERS["large"]
 M = N_MAX + (N_MAX - 1) + FREE_MAX
 
@@ -51,6 +52,15 @@ def tier_of(fam):
         if p.n <= n and nf <= f and p.n_free <= fr:
             return name
     raise ValueError(f"family {fam.name!r} does not fit the padded kernel")
+
+
+def tier_of_spec(spec):
+    """The name of the tier a spec's arrays are sized for."""
+    n, f, fr, _ = spec_sizes(spec)
+    for name, sz in TIERS.items():
+        if sz == (n, f, fr):
+            return name
+    raise ValueError(f"a spec of sizes {(n, f, fr)} is in no tier")
 
 
 def spec_sizes(spec):
@@ -401,7 +411,7 @@ def closed_anchor(spec, vtol):
         x = x.at[N_MAX: N_MAX + n - 1].set(jnp.arange(1, n) / 2.0)
         return x.at[2 * N_MAX - 1: 2 * N_MAX - 1 + freqs.shape[0]].set(freqs)
 
-    # only the closed forms that fit the tier (the small one holds EI, not 2H/3H-EI)
+    # only the closed forms that fit the tier (the small one holds EI, the medium one 2H-EI, not 3H-EI)
     forms = [(1, e1_a, e1_f), (2, e2_a, e2_f), (3, e3_a, e3_f)]
     ei = jnp.zeros(M)
     for h, a, f in forms:

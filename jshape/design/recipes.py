@@ -98,7 +98,7 @@ import numpy as np
 
 from .. import _xla, validation as _v
 from .._sharding import mesh as _mesh, resolve_devices, run_blocks
-from ..types import Shaper
+from ..types import Shaper, _unchecked
 from . import constraints as C
 from . import padded as P
 from .solver import (FAST_COMPILE, Problem, SolveResult, TOL, lm_solve, make_context, _continue, _implicit, _result,
@@ -354,8 +354,10 @@ def _spec_tree():
     return tdef, len(leaves)
 
 
+@functools.lru_cache(maxsize=None)
 def _result_tree(reached):
-    """Tree structure of a kernel's output (a padded result, with or without ``reached``), built without tracing."""
+    """Tree structure of a kernel's output (a padded result, with or without ``reached``), built without tracing
+    (once: building the placeholder result checked its shaper on every kernel call)."""
     z = np.zeros(())
     res = SolveResult(Shaper(np.zeros(1), np.zeros(1)), z, z, z, z, z, z, name=P.PaddedProblem.name, duration_bound=z, gap=z,
                       certified=z, kkt_residual=z, method="continuation")
@@ -380,8 +382,6 @@ EXPORTED = {"solve_lanes": ("_solve_lanes", True, FAST_COMPILE), "ladder_lanes":
 _JITTED = {}
 
 
-def _tier(spec):
-    return "small" if P.spec_sizes(spec)[0] == P.TIERS["small"][0] else "large"
 
 
 def _kernel_call(name, spec, args):
@@ -391,7 +391,7 @@ def _kernel_call(name, spec, args):
 
     lanes, reached, options = EXPORTED[name]
     top = _xla.trace_state_clean()  # compiler options only on a top-level jit (D76)
-    key = f"{name}_{_tier(spec)}"
+    key = f"{name}_{P.tier_of_spec(spec)}"
     fn = _exported.load(key, _kernel_sources(), options) if top else None
     if fn is None:
         if (name, top) not in _JITTED:
@@ -417,7 +417,7 @@ def export_examples():
     """(name, flat function, example flat arguments) of every exported family kernel and tier
     (experiments/export_kernels.py)."""
     out = []
-    for tier, example in (("small", "zv"), ("large", "ei3h")):
+    for tier, example in (("tiny", "zv"), ("small", "ei"), ("medium", "ei2h"), ("large", "ei3h")):
         leaves = jax.tree_util.tree_leaves(_spec(example))
         M = P.sizes(tier)[3]
         L = _CHUNK
@@ -441,7 +441,8 @@ def _unpad_labels(fam):
 
 def _unpad_arrays(res, n, n_free, labels):
     """``res`` cut to ``n`` impulses and ``n_free`` free frequencies, labelled ``(name, note)`` (NumPy or traced)."""
-    sh = Shaper(res.shaper.amplitudes[..., :n], res.shaper.times[..., :n])
+    # a kernel's output, not a user's input: no checks (D50; a failed lane may hold NaN)
+    sh = _unchecked(Shaper, dict(amplitudes=res.shaper.amplitudes[..., :n], times=res.shaper.times[..., :n]))
     return dataclasses.replace(res, shaper=sh, frequencies=res.frequencies[..., :n_free], name=labels[0],
                                note=labels[1])
 
