@@ -30,9 +30,9 @@ from ..types import pytree_dataclass
 from . import constraints as C
 
 #: Size tiers (impulses, features, free frequencies), smallest first: every family uses the smallest that fits, so
-#: ZV does not pay for 3H-EI's 9 impulses and 7 features -- tiny: ZV, ZVD, PS/UM ZV (6 unknowns); small: ZVDD,
-#: ZVDDD, EI, PS/UM ZVD and EI (11); medium: 2H-EI and PS/UM ZVDD and 2H-EI (17); large: 3H-EI, PS/UM ZVDDD and
-#: 3H-EI (23).  One compiled kernel per tier (docs/decisions.md D18, D106).
+#: ZV does not pay for 3H-EI's 9 impulses and 7 features -- tiny: ZV, ZVD, PS/UM-ZV (6 unknowns); small: ZVDD,
+#: ZVDDD, EI, EI-TD, PS/UM-ZVD, PS/UM-EI (11); medium: 2H-EI, PS/UM-2H-EI, PS/UM-ZVDD (17); large: 3H-EI,
+#: PS/UM-3H-EI, PS/UM-ZVDDD (23).  One compiled kernel per tier (docs/decisions.md D18, D106).
 TIERS = {"tiny": (3, 2, 1), "small": (5, 4, 2), "medium": (7, 5, 4), "large": (9, 7, 6)}
 N_MAX, F_MAX, FREE_MAX = TIERS["large"]
 M = N_MAX + (N_MAX - 1) + FREE_MAX

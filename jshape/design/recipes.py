@@ -382,8 +382,6 @@ EXPORTED = {"solve_lanes": ("_solve_lanes", True, FAST_COMPILE), "ladder_lanes":
 _JITTED = {}
 
 
-
-
 def _kernel_call(name, spec, args):
     """A family kernel through its shipped export (one per size tier) when that is current (no tracing), else
     jitted; ``args`` must have the exported shapes."""
