@@ -72,12 +72,13 @@ def test_written_out_jacobian_matches_autodiff(name):
         np.testing.assert_array_equal(J[m:], np.eye(act.size)[~act])
 
 
-def test_every_family_uses_the_smallest_tier_that_holds_it_and_every_tier_serves_one():
-    """D106: a family's spec is sized for the first tier of TIERS (smallest first) whose impulses, features and free
-    frequencies hold the family's Problem, and no smaller tier does; every tier is some family's (a tier nobody uses
-    would ship four exports for nothing).  Counted from the Problems themselves, not from the specs."""
+def test_every_family_uses_the_first_tier_that_holds_it_and_every_tier_serves_one():
+    """D106: a family's spec is sized for the first tier of TIERS whose impulses, features and free frequencies
+    hold the family's Problem; every tier is some family's (a tier nobody uses would ship four exports for
+    nothing), and the last one holds every family (the padded layout's maxima are its sizes).  Counted from the
+    Problems themselves, not from the specs."""
     sizes = list(P.TIERS.values())
-    assert all(all(a < b for a, b in zip(s, t)) for s, t in zip(sizes, sizes[1:])), sizes  # strictly growing
+    assert sizes[-1] == tuple(max(s[i] for s in sizes) for i in range(3)) == (P.N_MAX, P.F_MAX, P.FREE_MAX), sizes
     used = set()
     for name, fam in R.FAMILIES.items():
         p = fam.problem

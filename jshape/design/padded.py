@@ -29,11 +29,11 @@ import numpy as np
 from ..types import pytree_dataclass
 from . import constraints as C
 
-#: Size tiers (impulses, features, free frequencies), smallest first: every family uses the smallest that fits, so
-#: ZV does not pay for 3H-EI's 9 impulses and 7 features -- tiny: ZV, ZVD, PS/UM-ZV (6 unknowns); small: ZVDD,
-#: ZVDDD, EI, EI-TD, PS/UM-ZVD, PS/UM-EI (11); medium: 2H-EI, PS/UM-2H-EI, PS/UM-ZVDD (17); large: 3H-EI,
-#: PS/UM-3H-EI, PS/UM-ZVDDD (23).  One compiled kernel per tier (docs/decisions.md D18, D106).
-TIERS = {"tiny": (3, 2, 1), "small": (5, 4, 2), "medium": (7, 5, 4), "large": (9, 7, 6)}
+#: Size tiers (impulses, features, free frequencies): every family uses the first that holds it, so ZV does not pay
+#: for PS-3H-EI's 9 impulses and 7 features -- tiny: ZV, ZVD, PS/UM-ZV (6 unknowns); small: ZVDD, ZVDDD, EI, EI-TD,
+#: PS/UM-ZVD, PS/UM-EI (11); medium: 2H-EI, PS/UM-2H-EI, PS/UM-ZVDD (17); dense: 3H-EI (15); large: PS/UM-3H-EI,
+#: PS/UM-ZVDDD (23, every family fits).  One compiled kernel per tier (docs/decisions.md D18, D106).
+TIERS = {"tiny": (3, 2, 1), "small": (5, 4, 2), "medium": (7, 5, 4), "dense": (5, 7, 6), "large": (9, 7, 6)}
 N_MAX, F_MAX, FREE_MAX = TIERS["large"]
 M = N_MAX + (N_MAX - 1) + FREE_MAX
 
@@ -45,7 +45,7 @@ def sizes(tier):
 
 
 def tier_of(fam):
-    """The smallest tier the family fits in."""
+    """The first tier of :data:`TIERS` the family fits in."""
     p = fam.problem
     nf = len(_features_of(p))
     for name, (n, f, fr) in TIERS.items():
@@ -411,7 +411,7 @@ def closed_anchor(spec, vtol):
         x = x.at[N_MAX: N_MAX + n - 1].set(jnp.arange(1, n) / 2.0)
         return x.at[2 * N_MAX - 1: 2 * N_MAX - 1 + freqs.shape[0]].set(freqs)
 
-    # only the closed forms that fit the tier (the small one holds EI, the medium one 2H-EI, not 3H-EI)
+    # only the closed forms that fit the tier (small: EI; medium: EI, 2H-EI; dense and large: all three)
     forms = [(1, e1_a, e1_f), (2, e2_a, e2_f), (3, e3_a, e3_f)]
     ei = jnp.zeros(M)
     for h, a, f in forms:

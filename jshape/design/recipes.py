@@ -415,7 +415,7 @@ def export_examples():
     """(name, flat function, example flat arguments) of every exported family kernel and tier
     (experiments/export_kernels.py)."""
     out = []
-    for tier, example in (("tiny", "zv"), ("small", "ei"), ("medium", "ei2h"), ("large", "ei3h")):
+    for tier, example in (("tiny", "zv"), ("small", "ei"), ("medium", "ei2h"), ("dense", "ei3h"), ("large", "ps-ei3h")):
         leaves = jax.tree_util.tree_leaves(_spec(example))
         M = P.sizes(tier)[3]
         L = _CHUNK
