@@ -43,7 +43,7 @@ import jax
 
 #: Folder, inside jshape's cache directory, of the stored executables.
 SUBDIR = "jshape-executables"
-#: Size bound of that folder (bytes): the 46 shipped exports take 41 MB (measured after `jshape warmup`).
+#: Size bound of that folder (bytes): the 50 shipped exports take 45 MB (measured after `jshape warmup`).
 MAX_BYTES = 1 << 30
 #: Bumped when the stored format changes.
 FORMAT = 1
