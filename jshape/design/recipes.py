@@ -415,7 +415,8 @@ def export_examples():
     """(name, flat function, example flat arguments) of every exported family kernel and tier
     (experiments/export_kernels.py)."""
     out = []
-    for tier, example in (("tiny", "zv"), ("small", "ei"), ("medium", "ei2h"), ("dense", "ei3h"), ("large", "ps-ei3h")):
+    for tier in P.TIERS:  # every tier, with its first family's spec as the example (only its shapes matter)
+        example = next(name for name, fam in FAMILIES.items() if P.tier_of(fam) == tier)
         leaves = jax.tree_util.tree_leaves(_spec(example))
         M = P.sizes(tier)[3]
         L = _CHUNK
