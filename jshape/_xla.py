@@ -51,6 +51,9 @@ DEFAULT = dict(LEGACY_EMITTERS)
 #: Backend optimisation level 0 as well, for the Newton/LM kernels whose cost is their while loops rather than
 #: their arithmetic (~30-40 % faster compilation at the same run time; D11).
 FAST_COMPILE = {"xla_backend_optimization_level": 0, **LEGACY_EMITTERS}
+#: Backend optimisation level 1, for a Newton kernel that may run its while loop hundreds of times (the convex path's
+#: KKT Newton on a degenerate face): ~4x faster per iteration than level 0 for ~10 % more compile time (D108).
+LEVEL_ONE = {"xla_backend_optimization_level": 1, **LEGACY_EMITTERS}
 
 
 def trace_state_clean():

@@ -753,11 +753,12 @@ def _kernel_sources():
 #: The KKT Newton, curve scan and reduced-cost kernels: jitted, and exported ahead of time for the argument
 #: structures typical problems meet (jshape/_exported.py :class:`~jshape._exported.ShapeKeyed`; rebuilt by
 #: experiments/export_kernels.py), so a fresh process skips their tracing (~2-8 s for the KKT Newton).
-#: The KKT Newton at backend optimisation level 0 (and the legacy emitters, D76): its cost is the LM while loop, not
-#: the arithmetic -- the tutorial's two-mode problem compiles it in 1.37 s instead of 2.97 s, and solves as fast
-#: (0.778 s against 0.782-0.809 s per solve_problem, the same duration to the last bit).
+#: The KKT Newton at backend optimisation level 1 (and the legacy emitters, D76).  Level 0 compiled it in 1.37 s
+#: instead of 2.97 s at the default level and solved the tutorial's two-mode problem as fast, but a degenerate face
+#: runs its LM loop to the 400-iteration limit, and there level 0 costs 0.14 s a run against 0.037 s at level 1
+#: (compiled in 1.54 s): D108.
 _kkt_newton = _exported.ShapeKeyed("kkt_newton", _kkt_newton_fn, _kernel_sources, static_argnames=("max_iter",),
-                                   compiler_options=_xla.FAST_COMPILE)
+                                   compiler_options=_xla.LEVEL_ONE)
 _scan_curves = _exported.ShapeKeyed("scan_curves", _scan_curves_fn, _kernel_sources)
 _reduced_cost = _exported.ShapeKeyed("reduced_cost", _reduced_cost_fn, _kernel_sources)
 
