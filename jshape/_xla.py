@@ -49,7 +49,7 @@ LEGACY_EMITTERS = ({"xla_cpu_use_fusion_emitters": False}
 #: The options of jshape's top-level kernels.
 DEFAULT = dict(LEGACY_EMITTERS)
 #: Backend optimisation level 0 as well, for the Newton/LM kernels whose cost is their while loops rather than
-#: their arithmetic (~30-40 % faster compilation at the same run time; D11).
+#: their arithmetic (~30-40 % faster compilation at the same run time; D11) and that run a few dozen iterations.
 FAST_COMPILE = {"xla_backend_optimization_level": 0, **LEGACY_EMITTERS}
 #: Backend optimisation level 1, for a Newton kernel that may run its while loop hundreds of times (the convex path's
 #: KKT Newton on a degenerate face): ~4x faster per iteration than level 0 for ~10 % more compile time (D108).
