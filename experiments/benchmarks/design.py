@@ -3,7 +3,10 @@
 jshape: one ``jshape.design.solve_batch`` call (vmapped continuation + Newton);
 the first call's extra time (compilation, and for the negative families the
 one-off memoised multi-start anchor) is reported separately from the steady
-per-table time (best of ``--repeat`` runs).
+per-table time (best of ``--repeat`` runs).  The fsolve loop is timed the same way, best of
+``min(--repeat, 5)`` runs in the same process (a single run of a 0.1-0.7 s loop moved 2x between
+runs minutes apart on this shared machine, and set against jshape's best of N it inflated the
+ratio; docs/results/benchmark_design.md, 2026-12-24 late).
 
 SciPy baseline, in the same run, from the same seeds: the constraint
 residuals re-implemented here in NumPy (what a SciPy user would write), solved
@@ -135,6 +138,17 @@ def seed(name, sp):
     return np.asarray(P.from_padded(fam, R.anchor(fam)[0]))
 
 
+#: Most fsolve loops timed per family (best of them; each is 0.1-2 s).
+FSOLVE_REPEAT_MAX = 5
+
+
+def best_scipy_table(name, zetas, vtol, method, repeat):
+    """:func:`scipy_table` run ``repeat`` times: (best time, success rate, worst residual) -- the same
+    best-of-N statistic as jshape's steady time (every run gives the same answers: same seeds, same loop)."""
+    runs = [scipy_table(name, zetas, vtol, method) for _ in range(max(1, repeat))]
+    return min(r[0] for r in runs), runs[0][1], runs[0][2]
+
+
 def scipy_table(name, zetas, vtol, method):
     from scipy.optimize import fsolve, minimize
 
@@ -209,11 +223,12 @@ def main(argv=None):
     head = (f"{'family':9s} {'compile+anchor':>14s} {'jshape/table':>12s} {'ok':>6s} {'max res':>8s} {'np-ok':>6s} "
             f"{'fsolve':>8s} {'ok':>6s} {'ratio':>6s} {'SLSQP':>8s} {'ok':>6s} {'ratio':>6s}")
     emit(head)
-    emit("(SLSQP: every %d-th zeta, time extrapolated to the full table)" % args.slsqp_stride)
+    emit("(fsolve: best of %d loops, like jshape's best of %d tables; SLSQP: one loop on every %d-th zeta, "
+         "time extrapolated to the full table)" % (min(args.repeat, FSOLVE_REPEAT_MAX), args.repeat, args.slsqp_stride))
     rows = []
     for name in families:
         c, tj, okj, rj, npok, npr = jshape_table(name, zetas, args.vtol, args.repeat)
-        tf, okf, rf = scipy_table(name, zetas, args.vtol, "fsolve")
+        tf, okf, rf = best_scipy_table(name, zetas, args.vtol, "fsolve", min(args.repeat, FSOLVE_REPEAT_MAX))
         if args.no_slsqp:
             ts, oks = math.nan, math.nan
         else:
@@ -238,8 +253,8 @@ def main(argv=None):
                 "negative families, the one-off memoised multi-start anchor); `jshape/table` = best of the repeats "
                 "for the whole table; `ok` = converged flag (residual <= 1e-10, structure valid); `max res` = jshape's "
                 "max scaled residual; `np-ok` = jshape's answers checked by the independent NumPy residual of this "
-                "script; fsolve / SLSQP = SciPy loops (continuation from the same anchor), their success rate (same "
-                "NumPy check) and the ratio SciPy time / jshape steady time.\n",
+                "script; fsolve / SLSQP = SciPy loops (continuation from the same anchor; fsolve best of up to 5 loops), "
+                "their success rate (same NumPy check) and the ratio SciPy time / jshape steady time.\n",
                 "```", *out, "```", ""]
         write_page(args.out, "\n".join(text))  # keeps the page's dated sections
         print(f"wrote {args.out}")
