@@ -52,7 +52,8 @@ DEFAULT = dict(LEGACY_EMITTERS)
 #: their arithmetic (~30-40 % faster compilation at the same run time; D11) and that run a few dozen iterations.
 FAST_COMPILE = {"xla_backend_optimization_level": 0, **LEGACY_EMITTERS}
 #: Backend optimisation level 1, for a Newton kernel that may run its while loop hundreds of times (the convex path's
-#: KKT Newton on a degenerate face): ~4x faster per iteration than level 0 for ~10 % more compile time (D108).
+#: KKT Newton on a degenerate face): ~4-6x faster per iteration than level 0, for 0.2-1.0 s more compile time per
+#: program (D108; re-measured in D109: 1.93-2.31 s against 1.27-1.36 s).
 LEVEL_ONE = {"xla_backend_optimization_level": 1, **LEGACY_EMITTERS}
 
 

@@ -756,7 +756,7 @@ def _kernel_sources():
 #: The KKT Newton at backend optimisation level 1 (and the legacy emitters, D76).  Level 0 compiled it in 1.37 s
 #: instead of 2.97 s at the default level and solved the tutorial's two-mode problem as fast, but a degenerate face
 #: runs its LM loop to the 400-iteration limit, and there level 0 costs 0.14 s a run against 0.037 s at level 1
-#: (compiled in 1.54 s): D108.
+#: (compiled in 1.54 s in D108; 1.93-2.31 s against level 0's 1.27-1.36 s when re-measured, D109).
 _kkt_newton = _exported.ShapeKeyed("kkt_newton", _kkt_newton_fn, _kernel_sources, static_argnames=("max_iter",),
                                    compiler_options=_xla.LEVEL_ONE)
 _scan_curves = _exported.ShapeKeyed("scan_curves", _scan_curves_fn, _kernel_sources)
