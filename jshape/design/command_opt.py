@@ -219,6 +219,42 @@ class _Spec:
     joint: bool = False  # the joint refinement's kernel: excursions projected (False: eq. 2.34, no projection)
 
 
+@dataclasses.dataclass(frozen=True)
+class _Request:
+    """The host-side options of one search, validated once by :func:`_optimize` (issue 9: one place instead of
+    ~20 positional parameters passed down three levels).  What the kernel compiles on is in :class:`_Spec`;
+    these are the call's values (the mode, the constraint bounds, the shaper, the multi-start settings) and how
+    the result is reported.
+    """
+
+    omega: float
+    zeta: float
+    vtol: float
+    kind: str
+    distance: float
+    family: str
+    cons: tuple  # (max_velocity, velocity_ratio, max_acceleration, max_overshoot, max_deflection, monotone,
+    #              max_velocity_jump): :func:`_bounds_for`'s arguments after the durations and distance
+    sh_amp: Any  # the fixed shaper, padded to >= 2 impulses (NumPy; no shaper: a unit impulse at 0)
+    sh_time: Any
+    shaped: bool  # a shaper was given (the result's command is Shaped)
+    seeds: int
+    steps: int
+    window: tuple
+    lr: float
+    spread: float
+    seed: int
+    joint_starts: int
+    verbose: bool
+    n_devices: int
+
+    @property
+    def continuous(self):
+        """A continuous-velocity joint request (``max_velocity_jump`` 0): the refinement holds L2_k = L_k."""
+        jump = self.cons[-1]
+        return self.family == "joint" and jump is not None and bool(np.all(np.asarray(jump, float) == 0.0))
+
+
 _CONSTRAINTS = ("velocity", "acceleration", "monotone", "overshoot", "deflection", "velocity_jump")
 
 
@@ -621,9 +657,11 @@ def _resolve_on_fail(on_fail, warn):
     return on_fail
 
 
-def _prepare(omega, zeta, vtol, kind, max_segments, family, seeds, steps, n_band, n_time, window, distance,
+def _prepare(*, omega, zeta, vtol, kind, max_segments, family, seeds, steps, n_band, n_time, window, distance,
              max_velocity, velocity_ratio, max_acceleration, max_overshoot, max_deflection, shaper, lr, spread,
              max_velocity_jump=None):
+    """The options of a search checked (a ValueError naming the first bad one); returns the counts, the window
+    and the fixed shaper's padded impulses."""
     _v.check_positive("omega", omega)
     _v.check_zeta(zeta)
     _v.check_vtol(vtol)
@@ -717,8 +755,7 @@ def _flat(x, B, C, S):
     return np.reshape(x, (B * C * S,) + np.shape(x)[3:])
 
 
-def _run_counts(taus, omega, zeta, vtol, kind, distance, cons, sh_amp, sh_time, spec, family, seeds, lr, spread,
-                seed, joint_starts, verbose, n_devices=1):
+def _run_counts(taus, req, spec):
     """Optimise and score every segment count for every duration in one batch: dict of [B, C, S'] NumPy arrays.
 
     family="joint": the best ``joint_starts`` individual results per duration and count are refined in the
@@ -729,19 +766,19 @@ def _run_counts(taus, omega, zeta, vtol, kind, distance, cons, sh_amp, sh_time, 
     """
     t0 = time.time()
     taus = np.asarray(taus, float)
-    B, C, S, Km = taus.shape[0], spec.segments, seeds, spec.segments
-    bounds, weights = _bounds_for(taus, distance, *cons)
-    cont = family == "joint" and cons[-1] is not None and bool(np.all(np.asarray(cons[-1], float) == 0.0))
+    B, C, S, Km = taus.shape[0], spec.segments, req.seeds, spec.segments
+    bounds, weights = _bounds_for(taus, req.distance, *req.cons)
+    cont = req.continuous
     # row arguments stay NumPy: map_rows slices them into blocks on the host (no device round trip)
     rows = lambda x: np.ascontiguousarray(_flat(np.broadcast_to(x, (B, C, S) + np.shape(x)[3:]), B, C, S))  # noqa: E731
     masks = rows(_masks(C)[None, :, None, :])
     tau_r = rows(taus[:, None, None])
     bnd_r = {k: rows(v[:, None, None]) for k, v in bounds.items()}
     # host arrays into the kernel (D57, D68): jnp.asarray would compile a conversion program per argument
-    scalars = tuple(np.asarray(a, np.float64) for a in (distance, omega, zeta, vtol))
-    sh = (np.asarray(sh_amp, np.float64), np.asarray(sh_time, np.float64))
-    rng = np.random.default_rng(seed)
-    init = _init_params(rng, (B, C, S), Km, spread)
+    scalars = tuple(np.asarray(a, np.float64) for a in (req.distance, req.omega, req.zeta, req.vtol))
+    sh = (np.asarray(req.sh_amp, np.float64), np.asarray(req.sh_time, np.float64))
+    rng = np.random.default_rng(req.seed)
+    init = _init_params(rng, (B, C, S), Km, req.spread)
     gain = np.ones((B, C, S))
     gain[:, :, 0] = 0.0  # start 0: the equal split, frozen (an exact candidate)
     w_ind = weights.copy()
@@ -751,17 +788,17 @@ def _run_counts(taus, omega, zeta, vtol, kind, distance, cons, sh_amp, sh_time, 
     def call(init, gain, w, joint):
         flat = {k: _flat(v, B, C, S) for k, v in init.items()}
         args = (flat, _flat(gain, B, C, S), masks, tau_r, *scalars, bnd_r, np.asarray(w, np.float64), *sh,
-                np.asarray(float(lr)), np.asarray(bool(joint and cont)), np.asarray(kind == "symmetric"))
-        out = map_rows(_run, n_devices, args, (True,) * 4 + (False,) * 4 + (True,) + (False,) * 6, lanes=_LANES,
+                np.asarray(float(req.lr)), np.asarray(bool(joint and cont)), np.asarray(req.kind == "symmetric"))
+        out = map_rows(_run, req.n_devices, args, (True,) * 4 + (False,) * 4 + (True,) + (False,) * 6, lanes=_LANES,
                        spec=dataclasses.replace(spec, joint=bool(joint)))
         out = jax.tree.map(lambda a: np.asarray(a).reshape((B, C, S) + a.shape[1:]), out)
-        out["score"] = out["insensitivities"][..., KINDS.index(kind)]
+        out["score"] = out["insensitivities"][..., KINDS.index(req.kind)]
         out["family"] = np.full((B, C, S), "joint" if joint else "individual", dtype=object)
         return out
 
     res = call(init, gain, w_ind, False)
-    if family == "joint":
-        n = min(joint_starts, S)
+    if req.family == "joint":
+        n = min(req.joint_starts, S)
         order = np.argsort(-_rank_key(res), axis=2, kind="stable")
         init = {k: np.take_along_axis(res["params"][k], order[..., None], axis=2) for k in ("a", "b", "h")}
         init["x"] = np.take_along_axis(res["x"], order[..., None], axis=2)
@@ -773,12 +810,12 @@ def _run_counts(taus, omega, zeta, vtol, kind, distance, cons, sh_amp, sh_time, 
                {q: np.concatenate([res[k][q], jres[k][q][:, :, keep]], axis=2) for q in res[k]} for k in res}
         if cont:  # individual candidates cannot meet max_velocity_jump = 0: mark them infeasible
             ind = res["family"] == "individual"
-            jump = np.max(np.abs(res["jumps"]), axis=-1) / (abs(distance) / taus[:, None, None])
+            jump = np.max(np.abs(res["jumps"]), axis=-1) / (abs(req.distance) / taus[:, None, None])
             res["residual"] = np.where(ind, np.maximum(res["residual"], jump), res["residual"])
-    if verbose:
+    if req.verbose:
         best = np.max(np.where(res["residual"] <= _FEAS_TOL, res["score"], -1.0), axis=2)
         print(f"  optimize_commands: {B} durations x K = 1..{C} x {res['score'].shape[2]} starts in "
-              f"{time.time() - t0:.1f} s; best {kind} per duration {np.round(best.max(axis=1), 4).tolist()}",
+              f"{time.time() - t0:.1f} s; best {req.kind} per duration {np.round(best.max(axis=1), 4).tolist()}",
               flush=True)
     return res
 
@@ -797,8 +834,10 @@ def _window_edge(kind, band, window):
     return bool(at_hi or at_lo)
 
 
-def _select(res, b, tau, omega, zeta, vtol, kind, distance, sh_amp, sh_time, shaped, steps, window):
+def _select(res, b, tau, req):
     """Pick the best feasible start over all counts for duration index b and build its CommandResult."""
+    omega, zeta, vtol, kind, distance = req.omega, req.zeta, req.vtol, req.kind, req.distance
+    sh_amp, sh_time, shaped, window = req.sh_amp, req.sh_time, req.shaped, req.window
     key = _rank_key(res)[b]  # [C, S]
     C = key.shape[0]
     feas = res["residual"][b] <= _FEAS_TOL
@@ -840,7 +879,7 @@ def _select(res, b, tau, omega, zeta, vtol, kind, distance, sh_amp, sh_time, sha
         duration=float(tau), insensitivity=best, insensitivities=ins, efficiency=best / periods,
         peak_velocity=pv, peak_acceleration=pa_between if continuous else math.inf, max_velocity_jump=jump,
         min_velocity=vmin, max_overshoot=over, max_deflection=float(res["max_deflection"][b, c, i]),
-        constraint_residual=resid, converged=bool(resid <= _FEAS_TOL and agree >= 2), iterations=int(steps),
+        constraint_residual=resid, converged=bool(resid <= _FEAS_TOL and agree >= 2), iterations=int(req.steps),
         surrogate_width=float(res["surrogate"][b, c, i]), per_segments=per,
         peak_acceleration_between_jumps=pa_between, velocity_jumps=tuple(float(v) for v in jumps),
         continuous_velocity=bool(continuous), band=band, window=tuple(window),
@@ -909,9 +948,10 @@ def _optimize(durations, omega, zeta, vtol, kind, max_segments, on_fail, name, *
               velocity_ratio, max_acceleration, monotone, max_overshoot, max_deflection, max_velocity_jump, shaper,
               seeds, steps, n_band, n_time, window, lr, spread, seed, joint_starts, verbose, shard):
     max_segments, seeds, steps, n_band, n_time, window, sh_amp, sh_time = _prepare(
-        omega, zeta, vtol, kind, max_segments, family, seeds, steps, n_band, n_time, window, distance,
-        max_velocity, velocity_ratio, max_acceleration, max_overshoot, max_deflection, shaper, lr, spread,
-        max_velocity_jump)
+        omega=omega, zeta=zeta, vtol=vtol, kind=kind, max_segments=max_segments, family=family, seeds=seeds,
+        steps=steps, n_band=n_band, n_time=n_time, window=window, distance=distance, max_velocity=max_velocity,
+        velocity_ratio=velocity_ratio, max_acceleration=max_acceleration, max_overshoot=max_overshoot,
+        max_deflection=max_deflection, shaper=shaper, lr=lr, spread=spread, max_velocity_jump=max_velocity_jump)
     taus = np.atleast_1d(np.asarray(durations, float))
     if taus.ndim != 1 or taus.size == 0:
         raise ValueError(f"durations has shape {taus.shape}: allowed is a non-empty 1-D array")
@@ -938,11 +978,13 @@ def _optimize(durations, omega, zeta, vtol, kind, max_segments, on_fail, name, *
             np.asarray(monotone, bool), max_velocity_jump)
     spec = _Spec(segments=max_segments, steps=steps, n_band=n_band, n_time=n_time,
                  window=window, n_grid=_N_GRID, deflection=max_deflection is not None)
-    res = _run_counts(taus, float(omega), float(zeta), float(vtol), kind, float(distance), cons, sh_amp, sh_time,
-                      spec, family, seeds, lr, spread, int(seed), _v.check_count("joint_starts", joint_starts),
-                      bool(verbose), resolve_devices(shard))
-    results = [_select(res, b, float(tau), float(omega), float(zeta), float(vtol), kind, float(distance),
-                       sh_amp, sh_time, shaper is not None, steps, window) for b, tau in enumerate(taus)]
+    req = _Request(omega=float(omega), zeta=float(zeta), vtol=float(vtol), kind=kind, distance=float(distance),
+                   family=family, cons=cons, sh_amp=sh_amp, sh_time=sh_time, shaped=shaper is not None,
+                   seeds=seeds, steps=steps, window=window, lr=lr, spread=spread, seed=int(seed),
+                   joint_starts=_v.check_count("joint_starts", joint_starts), verbose=bool(verbose),
+                   n_devices=resolve_devices(shard))
+    res = _run_counts(taus, req, spec)
+    results = [_select(res, b, float(tau), req) for b, tau in enumerate(taus)]
     return _report(results, on_fail, name)
 
 
