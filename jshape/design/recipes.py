@@ -101,7 +101,8 @@ from .._sharding import mesh as _mesh, resolve_devices, run_blocks
 from ..types import Shaper, _unchecked
 from . import constraints as C
 from . import padded as P
-from .solver import (FAST_COMPILE, Problem, SolveResult, TOL, lm_solve, make_context, _continue, _implicit, _result,
+from .solver import (FAST_COMPILE, Problem, SolveResult, TOL, chord_solve, lm_solve, make_context, spd_solve, _continue,
+                     _implicit, _result,
                      check_feasible)
 
 #: Nominal continuation step in zeta (the first step is zeta / ceil(zeta / _DZETA); adaptive after).
@@ -344,7 +345,7 @@ def _kernel_sources():
     from . import solver as S
 
     return (_solve_lanes, _ladder_lanes, _correct_lanes, P.PaddedProblem, P.closed_anchor, P.FamilySpec,
-            P.family_spec, S.lm_solve, S.spd_solve, S._jacobian_of, S._continue, S._lerp_ctx, S._implicit,
+            P.family_spec, S.lm_solve, S.chord_solve, S.spd_solve, S._jacobian_of, S._continue, S._lerp_ctx, S._implicit,
             S._valid, S._result, S._to_shaper, S.SolveResult, S.make_context, C.Context, C.Decision, Shaper)
 
 
@@ -355,13 +356,14 @@ def _spec_tree():
 
 
 @functools.lru_cache(maxsize=None)
-def _result_tree(reached):
-    """Tree structure of a kernel's output (a padded result, with or without ``reached``), built without tracing
-    (once: building the placeholder result checked its shaper on every kernel call)."""
+def _result_tree(extras):
+    """Tree structure of a kernel's output (a padded result, then ``extras`` arrays: ``reached``, the ladder's
+    node inverses), built without tracing (once: building the placeholder result checked its shaper on every
+    kernel call)."""
     z = np.zeros(())
     res = SolveResult(Shaper(np.zeros(1), np.zeros(1)), z, z, z, z, z, z, name=P.PaddedProblem.name, duration_bound=z, gap=z,
                       certified=z, kkt_residual=z, method="continuation")
-    return jax.tree_util.tree_structure((res, z) if reached else res)
+    return jax.tree_util.tree_structure((res, *[z] * extras) if extras else res)
 
 
 def _flat(fn):
@@ -372,13 +374,13 @@ def _flat(fn):
     return flat
 
 
-#: The family kernels shipped pre-exported: name -> (lanes function, whether the output carries ``reached``,
-#: XLA options).  Single solves compile at backend optimisation level 0 (compile time dominates them); the table
+#: The family kernels shipped pre-exported: name -> (lanes function, how many arrays follow the result in its
+#: output, XLA options).  Single solves compile at backend optimisation level 0 (compile time dominates them); the table
 #: kernels (ladder, corrector) at the default level (their run time dominates a 301-zeta table: 2x faster); all
 #: with the legacy fusion emitters where measured (jshape._xla, D76).
-EXPORTED = {"solve_lanes": ("_solve_lanes", True, FAST_COMPILE), "ladder_lanes": ("_ladder_lanes", True, _xla.DEFAULT),
-            "correct_lanes": ("_correct_lanes", False, _xla.DEFAULT),
-            "correct_lanes_wide": ("_correct_lanes", False, _xla.DEFAULT)}
+EXPORTED = {"solve_lanes": ("_solve_lanes", 1, FAST_COMPILE), "ladder_lanes": ("_ladder_lanes", 2, _xla.DEFAULT),
+            "correct_lanes": ("_correct_lanes", 0, _xla.DEFAULT),
+            "correct_lanes_wide": ("_correct_lanes", 0, _xla.DEFAULT)}
 _JITTED = {}
 
 
@@ -387,7 +389,7 @@ def _kernel_call(name, spec, args):
     jitted; ``args`` must have the exported shapes."""
     from .. import _exported
 
-    lanes, reached, options = EXPORTED[name]
+    lanes, extras, options = EXPORTED[name]
     top = _xla.trace_state_clean()  # compiler options only on a top-level jit (D76)
     key = f"{name}_{P.tier_of_spec(spec)}"
     fn = _exported.load(key, _kernel_sources(), options) if top else None
@@ -396,7 +398,7 @@ def _kernel_call(name, spec, args):
             _JITTED[name, top] = _xla.jit(globals()[lanes], options if top else {})
         return _JITTED[name, top](spec, *args)
     leaves = fn(*_device_leaves(spec), *args)
-    return jax.tree_util.tree_unflatten(_result_tree(reached), leaves)
+    return jax.tree_util.tree_unflatten(_result_tree(extras), leaves)
 
 
 _DEVICE_LEAVES = {}
@@ -425,7 +427,8 @@ def export_examples():
         ladder = [np.linspace(0.0, 0.3, _LADDER_NODES), np.float64(0.05), np.zeros(M), np.float64(0.05),
                   np.int64(0)]
         correct, wide = ([np.zeros((C_, M)), np.ones(C_), np.zeros(C_), np.full(C_, 0.05),
-                          np.full(C_, _CORRECT_ITERS, np.int64)] for C_ in (_CORRECT_CHUNK, _CORRECT_WIDE))
+                          np.full(C_, _CORRECT_ITERS, np.int64), np.zeros((C_, M, M))]
+                         for C_ in (_CORRECT_CHUNK, _CORRECT_WIDE))
         for name, args in (("solve_lanes", solve), ("ladder_lanes", ladder), ("correct_lanes", correct),
                            ("correct_lanes_wide", wide)):
             out.append((f"{name}_{tier}", _flat(globals()[EXPORTED[name][0]]), [*leaves, *args]))
@@ -576,20 +579,31 @@ def _run_from_anchor(fam, om, z, v, steps, xa, ita, nva, n_devices=1):
                 np.full((n,), int(ita)), np.full((n,), int(nva)), n_devices)  # (result, reached)
 
 
-def _correct_lanes(spec, X0, omega, zeta, vtol, iters):
-    """Newton/LM corrector from per-element seeds X0 [N, M] (ladder interpolation), at most ``iters`` [N] LM
-    iterations per element (0: the seed's own result, its residual at the element's (zeta, vtol) -- a flagged
-    element's last root, D99), IFT polish, result."""
+def _correct_lanes(spec, X0, omega, zeta, vtol, iters, G0):
+    """Corrector from per-element seeds X0 [N, M] (ladder interpolation): chord iterations with the ladder's
+    inverse Jacobians interpolated to the element's zeta, G0 [N, M, M] (D110), then LM where they stop short of
+    round-off; at most ``iters`` [N] iterations in all per element (0: the seed's own result, its residual at
+    the element's (zeta, vtol) -- a flagged element's last root, D99), IFT polish, result."""
     p = P.PaddedProblem(spec)
 
-    def one(x0, w, z, v, n):
+    def one(x0, w, z, v, n, g):
         c = make_context(z, v)
         cs = jax.lax.stop_gradient(c)
-        x, res, it = lm_solve(lambda y: p.residual(y, cs), x0, n, jac=lambda y: p.jacobian(y, cs))
+        F = lambda y: p.residual(y, cs)  # noqa: E731
+        x, r, k = chord_solve(F, x0, g, jnp.minimum(n, _CHORD_ITERS))
+        n_lm = jnp.where(jnp.max(jnp.abs(r), initial=0.0) <= _CHORD_DONE, 0, n - k)
+        x, res, it = lm_solve(F, x, n_lm, jac=lambda y: p.jacobian(y, cs), r0=r)
         x = _implicit(p, x, c)
-        return _result(p, x, c, w, it, jnp.asarray(1), method="continuation")
+        return _result(p, x, c, w, k + it, jnp.asarray(1), method="continuation")
 
-    return jax.vmap(one)(X0, omega, zeta, vtol, iters)
+    return jax.vmap(one)(X0, omega, zeta, vtol, iters, G0)
+
+
+#: Chord iterations of the corrector at most, before LM takes over (D110).
+_CHORD_ITERS = 6
+#: A chord that stops at or below this max|F| (round-off, :func:`~jshape.design.solver.lm_solve`'s stall level)
+#: needs no LM.
+_CHORD_DONE = 1e-12
 
 
 #: LM iterations of the corrector from a ladder seed.
@@ -606,9 +620,10 @@ _CORRECT_WIDE = 160
 
 
 def _ladder_lanes(spec, zl, v, xa, va, ita):
-    """Sequential continuation along the ladder zl (node k from node k - 1), one scan; returns (results, s): s[k]
+    """Sequential continuation along the ladder zl (node k from node k - 1), one scan; returns (results, s, G): s[k]
     is the fraction of the step into node k the path reached (1: converged; at the first failed node, the last
-    root on its path -- the node's result -- sits at zl[k - 1] + s[k] (zl[k] - zl[k - 1]); 0 after it)."""
+    root on its path -- the node's result -- sits at zl[k - 1] + s[k] (zl[k] - zl[k - 1]); 0 after it); G[k] the
+    inverse Jacobian at node k's root, which the corrector's chord iterations interpolate (D110)."""
     p = P.PaddedProblem(spec)
     closed = spec.closed_kind > 0
     x0 = jnp.where(closed, P.closed_anchor(spec, v), xa)
@@ -640,8 +655,15 @@ def _ladder_lanes(spec, zl, v, xa, va, ita):
     X = jnp.concatenate([x1[None], X])
     its = jnp.concatenate([jnp.atleast_1d(it1), its])
     S = jnp.concatenate([jnp.atleast_1d(jnp.clip(s1, 0.0, 1.0)), jnp.clip(S, 0.0, 1.0)])
-    return jax.vmap(lambda x, z, it: _result(p, x, make_context(z, v), jnp.asarray(1.0), ita + it,
-                                             jnp.asarray(1), method="continuation"))(X, zl, its), S
+
+    def inverse(x, z):  # J^-1 = (J^T J)^-1 J^T at the node's root (Cholesky, no LAPACK; D62), for the chord (D110)
+        J = p.jacobian(x, make_context(z, v))
+        H = J.T @ J
+        return spd_solve(H + (1e-15 * jnp.trace(H) / H.shape[0] + 1e-300) * jnp.eye(H.shape[0]), J.T)
+
+    return (jax.vmap(lambda x, z, it: _result(p, x, make_context(z, v), jnp.asarray(1.0), ita + it,
+                                              jnp.asarray(1), method="continuation"))(X, zl, its), S,
+            jax.vmap(inverse)(X, zl))
 
 
 #: Nodes of the zeta ladder (fixed, so one compiled / exported ladder serves every table).
@@ -674,7 +696,7 @@ def _ladder(fam, om, z, v, xa, ita, nva):
     zl = np.linspace(0.0, zmax, L)
     vl = float(np.asarray(v)[0])
     spec = _spec(fam.name)
-    lad, reach = _ladder_call(fam, spec, zl, vl, xa, ita)
+    lad, reach, G = _ladder_call(fam, spec, zl, vl, xa, ita)
     okl = np.asarray(lad.converged)
     K = L if okl.all() else int(np.argmin(okl))  # converged prefix of the ladder (the branch may end)
     if K < 4:
@@ -695,6 +717,7 @@ def _ladder(fam, om, z, v, xa, ita, nva):
             if a != b:
                 w[:, a] *= (zn - nodes[:, b]) / (nodes[:, a] - nodes[:, b])
     X0 = np.einsum("na,nam->nm", w, Xl[idx])
+    G0 = np.einsum("na,namk->nmk", w, G[:K][idx])  # the chord's inverse Jacobians, interpolated alike (D110)
     n = zn.size
     om, v = np.asarray(om, np.float64), np.asarray(v, np.float64)
     # lanes beyond the point where the ladder's own path stopped (inside its first failed node's step: the branch
@@ -703,7 +726,7 @@ def _ladder(fam, om, z, v, xa, ita, nva):
     # ladder of their lowest zeta decides for all of them (D69), at once with the corrector's chunks (D99).
     beyond = zn > z_stop
     ic, ib = np.flatnonzero(~beyond), np.flatnonzero(beyond)
-    blocks = _correct_blocks(X0[ic], om[ic], zn[ic], v[ic], _CORRECT_ITERS)
+    blocks = _correct_blocks(X0[ic], om[ic], zn[ic], v[ic], _CORRECT_ITERS, G0[ic])
     nblocks = len(blocks)
     if ib.size:
         j = ib[np.argmin(zn[ib])]
@@ -755,16 +778,20 @@ def _ladder(fam, om, z, v, xa, ita, nva):
     return _merge_lanes(n, groups), reached
 
 
-def _correct_blocks(X0, om, z, v, iters):
-    """The corrector's chunks (kernel name, lane arguments) for seeds X0 [k, M] at (om, z, v) [k]: wide chunks for
-    long batches, the narrow one for short ones (cheaper alone, and paired on two cores), the last lane repeated to
-    a whole chunk (one compiled, exported corrector per chunk size)."""
+def _correct_blocks(X0, om, z, v, iters, G0=None):
+    """The corrector's chunks (kernel name, lane arguments) for seeds X0 [k, M] at (om, z, v) [k] and the chord's
+    inverse Jacobians G0 [k, M, M] (None: zeros, for ``iters`` 0): wide chunks for long batches, the narrow one
+    for short ones (cheaper alone, and paired on two cores), the last lane repeated to a whole chunk (one
+    compiled, exported corrector per chunk size)."""
     k = z.size
     if not k:
         return []
     name, C_ = ("correct_lanes_wide", _CORRECT_WIDE) if k > 4 * _CORRECT_CHUNK else ("correct_lanes", _CORRECT_CHUNK)
     m = -(-k // C_) * C_
-    cols = [np.asarray(a, np.float64) for a in (X0, om, z, v)] + [np.full(k, iters, np.int64)]
+    M = np.shape(X0)[1]
+    G0 = np.zeros((k, M, M)) if G0 is None else G0
+    cols = [np.asarray(a, np.float64) for a in (X0, om, z, v)] + [np.full(k, iters, np.int64),
+                                                                   np.asarray(G0, np.float64)]
     cols = [np.concatenate([c, np.repeat(c[-1:], m - k, axis=0)]) for c in cols]
     return [(name, tuple(c[i:i + C_] for c in cols)) for i in range(0, m, C_)]
 
@@ -784,11 +811,12 @@ def _merge_lanes(n, groups):
 
 
 def _ladder_call(fam, spec, zl, vl, xa, ita):
-    """The exported ladder on nodes ``zl`` at vtol ``vl``: (unpadded NumPy results, path fractions s)."""
+    """The exported ladder on nodes ``zl`` at vtol ``vl``: (unpadded NumPy results, path fractions s, the nodes'
+    inverse Jacobians G)."""
     args = (np.asarray(zl, np.float64), np.float64(vl), np.asarray(xa, np.float64), np.float64(_VTOL_ANCHOR),
             np.int64(ita))
-    lad, S = _kernel_call("ladder_lanes", spec, args)
-    return _unpad(fam, jax.tree_util.tree_map(np.asarray, lad)), np.asarray(S)
+    lad, S, G = _kernel_call("ladder_lanes", spec, args)
+    return _unpad(fam, jax.tree_util.tree_map(np.asarray, lad)), np.asarray(S), np.asarray(G)
 
 
 def _ladder_probe(fam, spec, zj, vl, xa, ita, omega):
@@ -798,7 +826,7 @@ def _ladder_probe(fam, spec, zj, vl, xa, ita, omega):
     the root at ``zj`` when the probe's path gets there, else the last root on it and the (zeta, vtol) it
     reached; None when the probe stopped before its fourth node (the caller continues the lane itself)."""
     zl = np.linspace(0.0, zj, _LADDER_NODES)
-    lad, reach = _ladder_call(fam, spec, zl, vl, xa, ita)
+    lad, reach, _ = _ladder_call(fam, spec, zl, vl, xa, ita)
     ok = np.asarray(lad.converged)
     K = len(zl) if ok.all() else int(np.argmin(ok))
     if K < 4:

@@ -309,11 +309,11 @@ def spd_solve(A, b):
     return jax.lax.fori_loop(0, n, backward, jnp.zeros_like(b))
 
 
-def lm_solve(F, x0, max_iter=60, tol=_NEWTON_TOL, tol_stall=1e-12, jac=None):
+def lm_solve(F, x0, max_iter=60, tol=_NEWTON_TOL, tol_stall=1e-12, jac=None, r0=None):
     """Levenberg-Marquardt on F(x) = 0 from x0 in ``lax.while_loop``; returns (x, max|F|, iterations).
 
     ``jac(x)``: the Jacobian of F, when written out (the padded family problem's, D66); default
-    ``jax.jacfwd(F)``.
+    ``jax.jacfwd(F)``.  ``r0``: F(x0) when the caller has it (not evaluated again).
 
     Marquardt scaling (J^T J + mu diag(J^T J)); mu starts at 1e-8 (a Newton
     step: square systems converge quadratically -- a larger start, 1e-4, was
@@ -324,7 +324,7 @@ def lm_solve(F, x0, max_iter=60, tol=_NEWTON_TOL, tol_stall=1e-12, jac=None):
     exceeds 1e12 (stuck).
     """
     x0 = jnp.asarray(x0, dtype=float)
-    r0 = F(x0)
+    r0 = F(x0) if r0 is None else r0
 
     def cost(r):
         return jnp.sum(r * r)
@@ -356,6 +356,39 @@ def lm_solve(F, x0, max_iter=60, tol=_NEWTON_TOL, tol_stall=1e-12, jac=None):
 
     x, r, mu, it, _ = jax.lax.while_loop(cond, body, (x0, r0, jnp.asarray(1e-8), jnp.asarray(0), jnp.asarray(False)))
     return x, jnp.max(jnp.abs(r), initial=0.0), it
+
+
+def chord_solve(F, x0, G, max_iter=6, tol=_NEWTON_TOL, tol_stall=1e-12, rate=0.1):
+    """Chord iterations x <- x - G F(x) with a fixed approximate inverse Jacobian G (D110); returns (x, F(x), its).
+
+    For a seed near a root whose inverse Jacobian is known nearby -- the ladder's, interpolated to the seed's
+    zeta -- each iteration costs one residual instead of LM's Jacobian, normal equations and Cholesky, and
+    converges linearly at the rate ||I - G J||.  Stops at max|F| <= ``tol``, at round-off (max|F| <=
+    ``tol_stall`` and a step that no longer shrinks it 4x, as :func:`lm_solve`), after ``max_iter``
+    iterations, or at the first step that does not shrink max|F| by ``rate`` (G too far from the inverse:
+    the caller goes on with LM from the last accepted point).
+    """
+    r0 = F(x0)
+
+    def amax(r):
+        return jnp.max(jnp.abs(r), initial=0.0)
+
+    def cond(s):
+        x, r, it, stop = s
+        return (amax(r) > tol) & (it < max_iter) & ~stop
+
+    def body(s):
+        x, r, it, _ = s
+        xn = x - G @ r
+        rn = F(xn)
+        a, an = amax(r), amax(rn)
+        ok = jnp.all(jnp.isfinite(rn)) & (an < a)
+        stalled = (a <= tol_stall) & (~ok | (an > 0.25 * a))
+        slow = (an > rate * a) & (an > tol_stall)
+        return jnp.where(ok, xn, x), jnp.where(ok, rn, r), it + 1, ~ok | stalled | slow
+
+    x, r, it, _ = jax.lax.while_loop(cond, body, (jnp.asarray(x0, float), r0, jnp.asarray(0), jnp.asarray(False)))
+    return x, r, it
 
 
 def _jacobian_of(problem, ctx):
