@@ -72,6 +72,8 @@ _GAP = 1e-4
 _FREQ_GAP = 1e-3
 _FREQ_TOP = 3.0
 _BAND_SAMPLES = 64
+#: Free frequencies a tier needs to carry the band samples (a band lies between two of them).
+_BAND_FREE_MIN = 2
 _BAND_SLACK = 1e-7
 TWO_PI = 2.0 * math.pi
 
@@ -132,6 +134,9 @@ def family_spec(fam, tier=None):
             below = int(c.below)
         elif isinstance(c, C.BandBetween):
             band_lo, band_hi = int(c.lo), int(c.hi)
+            if FREE_MAX < _BAND_FREE_MIN:
+                raise ValueError(f"family {fam.name!r} has a band constraint: its tier needs >= {_BAND_FREE_MIN} "
+                                 "free frequencies (a smaller tier evaluates no band, D110)")
         elif isinstance(c, C.TimeEquals):
             pin, periods = int(c.index) % p.n, float(c.periods)
     unit_sum = any(isinstance(c, C.UnitSum) for c in p.constraints)
@@ -355,15 +360,22 @@ class PaddedProblem:
                         -1.0)
         model = jnp.where((sp.below > 0) & (sp.below < sp.n_free),
                           f[jnp.clip(sp.below - 1, 0, FREE_MAX - 1)] - 1.0 + _FREQ_GAP, -1.0)
-        # BandBetween: V <= vtol (1 + 1e-7) between the outer zeros
-        lo = f[jnp.clip(sp.band_lo, 0, FREE_MAX - 1)]
-        hi = f[jnp.clip(sp.band_hi, 0, FREE_MAX - 1)]
-        r = lo + jnp.linspace(0.0, 1.0, _BAND_SAMPLES) * (hi - lo)
-        z = ctx.zeta[0]
-        mu = r * jax.lax.complex(TWO_PI * z, TWO_PI * jnp.sqrt(1.0 - z**2))
-        sn = jnp.max(d.times)
-        W = jnp.abs(jnp.sum(d.amplitudes[None, :] * jnp.exp(mu[:, None] * (d.times - sn)[None, :]), axis=1))
-        band = jnp.where(sp.band_lo >= 0, W - ctx.vtol * (1.0 + _BAND_SLACK) * jnp.abs(jnp.sum(d.amplitudes)), -1.0)
+        # BandBetween: V <= vtol (1 + 1e-7) between the outer zeros.  A tier with fewer than two free frequencies
+        # (tiny: ZV, ZVD, PS/UM-ZV) has no band family (family_spec refuses one), so its programs skip the
+        # _BAND_SAMPLES x N complex exponentials (static, from the shapes: a runtime cond cost more than it saved,
+        # D110)
+        if FREE_MAX < _BAND_FREE_MIN:
+            band = jnp.full((_BAND_SAMPLES,), -1.0)
+        else:
+            lo = f[jnp.clip(sp.band_lo, 0, FREE_MAX - 1)]
+            hi = f[jnp.clip(sp.band_hi, 0, FREE_MAX - 1)]
+            r = lo + jnp.linspace(0.0, 1.0, _BAND_SAMPLES) * (hi - lo)
+            z = ctx.zeta[0]
+            mu = r * jax.lax.complex(TWO_PI * z, TWO_PI * jnp.sqrt(1.0 - z**2))
+            sn = jnp.max(d.times)
+            W = jnp.abs(jnp.sum(d.amplitudes[None, :] * jnp.exp(mu[:, None] * (d.times - sn)[None, :]), axis=1))
+            band = jnp.where(sp.band_lo >= 0, W - ctx.vtol * (1.0 + _BAND_SLACK) * jnp.abs(jnp.sum(d.amplitudes)),
+                             -1.0)
         return jnp.concatenate([ordered, positive, lower, jnp.atleast_1d(top), jnp.atleast_1d(model), band])
 
     def violation(self, x, ctx):

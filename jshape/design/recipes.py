@@ -590,8 +590,8 @@ def _correct_lanes(spec, X0, omega, zeta, vtol, iters, G0):
         c = make_context(z, v)
         cs = jax.lax.stop_gradient(c)
         F = lambda y: p.residual(y, cs)  # noqa: E731
-        x, r, k = chord_solve(F, x0, g, jnp.minimum(n, _CHORD_ITERS))
-        n_lm = jnp.where(jnp.max(jnp.abs(r), initial=0.0) <= _CHORD_DONE, 0, n - k)
+        x, r, k, done = chord_solve(F, x0, g, jnp.minimum(n, _CHORD_ITERS))
+        n_lm = jnp.where(done, 0, n - k)
         x, res, it = lm_solve(F, x, n_lm, jac=lambda y: p.jacobian(y, cs), r0=r)
         x = _implicit(p, x, c)
         return _result(p, x, c, w, k + it, jnp.asarray(1), method="continuation")
@@ -599,11 +599,8 @@ def _correct_lanes(spec, X0, omega, zeta, vtol, iters, G0):
     return jax.vmap(one)(X0, omega, zeta, vtol, iters, G0)
 
 
-#: Chord iterations of the corrector at most, before LM takes over (D110).
+#: Chord iterations of a ladder node or a corrector lane at most, before LM takes over (D110).
 _CHORD_ITERS = 6
-#: A chord that stops at or below this max|F| (round-off, :func:`~jshape.design.solver.lm_solve`'s stall level)
-#: needs no LM.
-_CHORD_DONE = 1e-12
 
 
 #: LM iterations of the corrector from a ladder seed.
@@ -623,7 +620,7 @@ def _ladder_lanes(spec, zl, v, xa, va, ita):
     """Sequential continuation along the ladder zl (node k from node k - 1), one scan; returns (results, s, G): s[k]
     is the fraction of the step into node k the path reached (1: converged; at the first failed node, the last
     root on its path -- the node's result -- sits at zl[k - 1] + s[k] (zl[k] - zl[k - 1]); 0 after it); G[k] the
-    inverse Jacobian at node k's root, which the corrector's chord iterations interpolate (D110)."""
+    inverse Jacobian at node k's root, which the next node's and the corrector's chord iterations use (D110)."""
     p = P.PaddedProblem(spec)
     closed = spec.closed_kind > 0
     x0 = jnp.where(closed, P.closed_anchor(spec, v), xa)
@@ -633,37 +630,46 @@ def _ladder_lanes(spec, zl, v, xa, va, ita):
     steps0 = jnp.where(closed, 1, jnp.maximum(1, jnp.ceil(jnp.abs(v - va) / _DVTOL - 1e-9))).astype(int)
     x1, it1, s1 = _continue(p, x0, c0, make_context(zl[0], v), steps0, 30, return_s=True)
 
+    def inverse(x, z):  # J^-1 = (J^T J)^-1 J^T at a node's root (Cholesky, no LAPACK; D62), for the chord (D110)
+        J = p.jacobian(x, make_context(z, v))
+        H = J.T @ J
+        return spd_solve(H + (1e-15 * jnp.trace(H) / H.shape[0] + 1e-300) * jnp.eye(H.shape[0]), J.T)
+
     def step(carry, zz):
         # predictor (D66): Lagrange extrapolation through the last three nodes' roots (two, then one, at the
         # start of the ladder); the corrector saves an LM iteration or two per node
-        (x0_, x1_, x2_), (z0, z1, z2), k, alive = carry  # newest first; k = roots known so far
+        (x0_, x1_, x2_), (z0, z1, z2), (g0, g1), k, alive = carry  # newest first; k = roots known so far
         lin = x0_ + (x0_ - x1_) * ((zz - z0) / jnp.where(k >= 2, z0 - z1, 1.0))
         d01, d02, d12 = z0 - z1, z0 - z2, z1 - z2
         d01, d02, d12 = (jnp.where(k >= 3, d, 1.0) for d in (d01, d02, d12))
         quad = (x0_ * ((zz - z1) * (zz - z2) / (d01 * d02)) - x1_ * ((zz - z0) * (zz - z2) / (d01 * d12))
                 + x2_ * ((zz - z0) * (zz - z1) / (d02 * d12)))
         guess = jnp.where(k >= 3, quad, jnp.where(k >= 2, lin, x0_))
+        # the node by chord steps first (D110): the inverse Jacobian extrapolated from the last two nodes'; kept
+        # when it reaches round-off and passes _continue's own acceptance (structure filter, jump limit)
+        c = make_context(zz, v)
+        g = g0 + (g0 - g1) * ((zz - z0) / jnp.where(k >= 2, z0 - z1, 1.0))
+        xc, _, kc, done = chord_solve(lambda y: p.residual(y, c), guess, g, _CHORD_ITERS)
+        ok = (done & jnp.all(jnp.isfinite(xc))
+              & (jnp.max(p.inequality(xc, c), initial=-1.0) <= TOL)
+              & (jnp.max(jnp.abs(xc - guess), initial=0.0) <= 0.1))
         # once a node fails the path has ended (only the converged prefix is used): later nodes are skipped
         # instead of each burning its 24 retries (a real branch end, as 3H-EI's near 0.275: 72 -> 15 ms)
         xn, it, s = jax.lax.cond(
-            alive, lambda: _continue(p, x0_, make_context(z0, v), make_context(zz, v), 1, 30, guess=guess,
-                                     return_s=True),
-            lambda: (x0_, jnp.asarray(0), jnp.asarray(0.0)))
-        return ((xn, x0_, x1_), (zz, z0, z1), k + 1, alive & (s >= 1.0)), (xn, it, s)
+            alive & ~ok, lambda: _continue(p, x0_, make_context(z0, v), c, 1, 30, guess=guess, return_s=True),
+            lambda: (jnp.where(alive, xc, x0_), jnp.where(alive, kc, 0), jnp.where(alive, 1.0, 0.0)))
+        gn = inverse(xn, zz)
+        return ((xn, x0_, x1_), (zz, z0, z1), (gn, g0), k + 1, alive & (s >= 1.0)), (xn, it, s, gn)
 
-    _, (X, its, S) = jax.lax.scan(step, ((x1, x1, x1), (zl[0], zl[0], zl[0]), jnp.asarray(1), s1 >= 1.0), zl[1:])
+    g1 = inverse(x1, zl[0])
+    _, (X, its, S, G) = jax.lax.scan(step, ((x1, x1, x1), (zl[0], zl[0], zl[0]), (g1, g1), jnp.asarray(1), s1 >= 1.0),
+                                     zl[1:])
     X = jnp.concatenate([x1[None], X])
     its = jnp.concatenate([jnp.atleast_1d(it1), its])
     S = jnp.concatenate([jnp.atleast_1d(jnp.clip(s1, 0.0, 1.0)), jnp.clip(S, 0.0, 1.0)])
-
-    def inverse(x, z):  # J^-1 = (J^T J)^-1 J^T at the node's root (Cholesky, no LAPACK; D62), for the chord (D110)
-        J = p.jacobian(x, make_context(z, v))
-        H = J.T @ J
-        return spd_solve(H + (1e-15 * jnp.trace(H) / H.shape[0] + 1e-300) * jnp.eye(H.shape[0]), J.T)
-
     return (jax.vmap(lambda x, z, it: _result(p, x, make_context(z, v), jnp.asarray(1.0), ita + it,
                                               jnp.asarray(1), method="continuation"))(X, zl, its), S,
-            jax.vmap(inverse)(X, zl))
+            jnp.concatenate([g1[None], G]))
 
 
 #: Nodes of the zeta ladder (fixed, so one compiled / exported ladder serves every table).

@@ -359,7 +359,8 @@ def lm_solve(F, x0, max_iter=60, tol=_NEWTON_TOL, tol_stall=1e-12, jac=None, r0=
 
 
 def chord_solve(F, x0, G, max_iter=6, tol=_NEWTON_TOL, tol_stall=1e-12, rate=0.1):
-    """Chord iterations x <- x - G F(x) with a fixed approximate inverse Jacobian G (D110); returns (x, F(x), its).
+    """Chord iterations x <- x - G F(x) with a fixed approximate inverse Jacobian G (D110); returns (x, F(x), its,
+    done), ``done`` when they stopped at max|F| <= ``tol`` or at round-off (the two stops of :func:`lm_solve`).
 
     For a seed near a root whose inverse Jacobian is known nearby -- the ladder's, interpolated to the seed's
     zeta -- each iteration costs one residual instead of LM's Jacobian, normal equations and Cholesky, and
@@ -374,21 +375,22 @@ def chord_solve(F, x0, G, max_iter=6, tol=_NEWTON_TOL, tol_stall=1e-12, rate=0.1
         return jnp.max(jnp.abs(r), initial=0.0)
 
     def cond(s):
-        x, r, it, stop = s
+        x, r, it, stop, stalled = s
         return (amax(r) > tol) & (it < max_iter) & ~stop
 
     def body(s):
-        x, r, it, _ = s
+        x, r, it, _, _ = s
         xn = x - G @ r
         rn = F(xn)
         a, an = amax(r), amax(rn)
         ok = jnp.all(jnp.isfinite(rn)) & (an < a)
         stalled = (a <= tol_stall) & (~ok | (an > 0.25 * a))
         slow = (an > rate * a) & (an > tol_stall)
-        return jnp.where(ok, xn, x), jnp.where(ok, rn, r), it + 1, ~ok | stalled | slow
+        return jnp.where(ok, xn, x), jnp.where(ok, rn, r), it + 1, ~ok | stalled | slow, stalled
 
-    x, r, it, _ = jax.lax.while_loop(cond, body, (jnp.asarray(x0, float), r0, jnp.asarray(0), jnp.asarray(False)))
-    return x, r, it
+    false = jnp.asarray(False)
+    x, r, it, _, stalled = jax.lax.while_loop(cond, body, (jnp.asarray(x0, float), r0, jnp.asarray(0), false, false))
+    return x, r, it, (amax(r) <= tol) | stalled
 
 
 def _jacobian_of(problem, ctx):
