@@ -638,17 +638,29 @@ def _ladder_lanes(spec, zl, v, xa, va, ita):
     def step(carry, zz):
         # predictor (D66): Lagrange extrapolation through the last three nodes' roots (two, then one, at the
         # start of the ladder); the corrector saves an LM iteration or two per node
-        (x0_, x1_, x2_), (z0, z1, z2), (g0, g1), k, alive = carry  # newest first; k = roots known so far
+        (x0_, x1_, x2_, x3_), (z0, z1, z2, z3), (g0, g1, g2, g3), k, alive = carry  # newest first; k: roots known
         lin = x0_ + (x0_ - x1_) * ((zz - z0) / jnp.where(k >= 2, z0 - z1, 1.0))
         d01, d02, d12 = z0 - z1, z0 - z2, z1 - z2
         d01, d02, d12 = (jnp.where(k >= 3, d, 1.0) for d in (d01, d02, d12))
         quad = (x0_ * ((zz - z1) * (zz - z2) / (d01 * d02)) - x1_ * ((zz - z0) * (zz - z2) / (d01 * d12))
                 + x2_ * ((zz - z0) * (zz - z1) / (d02 * d12)))
-        guess = jnp.where(k >= 3, quad, jnp.where(k >= 2, lin, x0_))
+        zs = (z0, z1, z2, z3)
+        w4 = []  # cubic Lagrange weights through the last four nodes (from the fifth node on)
+        for a in range(4):
+            wa = 1.0
+            for b in range(4):
+                if b != a:
+                    wa = wa * (zz - zs[b]) / jnp.where(k >= 4, zs[a] - zs[b], 1.0)
+            w4.append(wa)
+        cubic = sum(wa * xa_ for wa, xa_ in zip(w4, (x0_, x1_, x2_, x3_)))
+        guess = jnp.where(k >= 4, cubic, jnp.where(k >= 3, quad, jnp.where(k >= 2, lin, x0_)))
         # the node by chord steps first (D110): the inverse Jacobian extrapolated from the last two nodes'; kept
         # when it reaches round-off and passes _continue's own acceptance (structure filter, jump limit)
         c = make_context(zz, v)
-        g = g0 + (g0 - g1) * ((zz - z0) / jnp.where(k >= 2, z0 - z1, 1.0))
+        gq = (g0 * ((zz - z1) * (zz - z2) / (d01 * d02)) - g1 * ((zz - z0) * (zz - z2) / (d01 * d12))
+              + g2 * ((zz - z0) * (zz - z1) / (d02 * d12)))
+        gc = sum(wa * ga for wa, ga in zip(w4, (g0, g1, g2, g3)))
+        g = jnp.where(k >= 4, gc, jnp.where(k >= 3, gq, g0 + (g0 - g1) * ((zz - z0) / jnp.where(k >= 2, z0 - z1, 1.0))))
         xc, _, kc, done = chord_solve(lambda y: p.residual(y, c), guess, g, _CHORD_ITERS)
         ok = (done & jnp.all(jnp.isfinite(xc))
               & (jnp.max(p.inequality(xc, c), initial=-1.0) <= TOL)
@@ -659,11 +671,10 @@ def _ladder_lanes(spec, zl, v, xa, va, ita):
             alive & ~ok, lambda: _continue(p, x0_, make_context(z0, v), c, 1, 30, guess=guess, return_s=True),
             lambda: (jnp.where(alive, xc, x0_), jnp.where(alive, kc, 0), jnp.where(alive, 1.0, 0.0)))
         gn = inverse(xn, zz)
-        return ((xn, x0_, x1_), (zz, z0, z1), (gn, g0), k + 1, alive & (s >= 1.0)), (xn, it, s, gn)
+        return ((xn, x0_, x1_, x2_), (zz, z0, z1, z2), (gn, g0, g1, g2), k + 1, alive & (s >= 1.0)), (xn, it, s, gn)
 
     g1 = inverse(x1, zl[0])
-    _, (X, its, S, G) = jax.lax.scan(step, ((x1, x1, x1), (zl[0], zl[0], zl[0]), (g1, g1), jnp.asarray(1), s1 >= 1.0),
-                                     zl[1:])
+    _, (X, its, S, G) = jax.lax.scan(step, ((x1,) * 4, (zl[0],) * 4, (g1,) * 4, jnp.asarray(1), s1 >= 1.0), zl[1:])
     X = jnp.concatenate([x1[None], X])
     its = jnp.concatenate([jnp.atleast_1d(it1), its])
     S = jnp.concatenate([jnp.atleast_1d(jnp.clip(s1, 0.0, 1.0)), jnp.clip(S, 0.0, 1.0)])
