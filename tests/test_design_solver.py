@@ -360,3 +360,66 @@ def test_levenberg_marquardt_step_solves_spd_systems_like_numpy():
             assert np.linalg.norm(x - ref) <= 10 * n * np.linalg.cond(A) * 2.2e-16 * np.linalg.norm(ref)
     x = np.asarray(solve_spd(jnp.asarray([[1.0, 2.0], [2.0, 1.0]]), jnp.ones(2)))
     assert not np.all(np.isfinite(x))
+
+
+def test_chord_solve_converges_at_its_inverse_rate_and_reports_why_it_stopped():
+    """D110: chord iterations x <- x - G F(x) on a smooth nonlinear system, against SciPy's fsolve root: with G the
+    exact inverse Jacobian at the root (NumPy's inv of the analytic Jacobian) they reach the root to round-off and
+    report ``done``; with G off by 2x (rate 0.5 > 0.1) they stop at once, not done; cut by their iteration cap,
+    not done either (the callers then go on with LM)."""
+    import jax.numpy as jnp
+    from scipy.optimize import fsolve
+
+    rng = np.random.default_rng(110)
+    n = 6
+    A = rng.standard_normal((n, n)) + 4 * np.eye(n)
+    b = rng.standard_normal(n)
+    f_np = lambda x: A @ x - b + 0.3 * np.sin(x)  # noqa: E731
+    root = fsolve(f_np, np.zeros(n), fprime=lambda x: A + 0.3 * np.diag(np.cos(x)), xtol=1e-14)
+    G = np.linalg.inv(A + 0.3 * np.diag(np.cos(root)))
+    F = lambda x: A @ x - b + 0.3 * jnp.sin(x)  # noqa: E731
+    chord = jax.jit(S.chord_solve, static_argnums=0)
+    x0 = root + 1e-3 * rng.standard_normal(n)
+    x, r, it, done = chord(F, jnp.asarray(x0), jnp.asarray(G))
+    assert bool(done) and 1 <= int(it) <= 6
+    np.testing.assert_allclose(np.asarray(x), root, rtol=0, atol=1e-13)
+    assert float(np.max(np.abs(f_np(np.asarray(x))))) <= 1e-13
+    x, r, it, done = chord(F, jnp.asarray(x0), jnp.asarray(0.5 * G))
+    assert not bool(done) and int(it) == 1  # max|F| fell by only ~2x: too slow for a chord
+    x, r, it, done = chord(F, jnp.asarray(root + 0.1), jnp.asarray(G), 1)
+    assert not bool(done) and int(it) == 1 and float(np.max(np.abs(np.asarray(r)))) > 1e-12
+
+
+@pytest.mark.parametrize("name", ["zv", "um-zvd", "ps-ei"])
+def test_ladder_returns_the_inverse_jacobian_at_each_node_root(name):
+    """D110: the ladder's node inverses (Cholesky of J^T J, written-out Jacobian) against numpy.linalg.inv of
+    ``jax.jacfwd`` of the padded residual at each node's returned root."""
+    import jax.numpy as jnp
+    from jshape.design import padded as P
+
+    fam = FAMILIES[name]
+    spec = R._spec(name)
+    xa, ita, _ = (np.zeros(P.sizes(P.tier_of(fam))[3]), 0, 1) if fam.positive else R.anchor(fam)
+    zl = np.linspace(0.0, 0.3, R._LADDER_NODES)
+    lad, _, G = R._ladder_call(fam, spec, zl, 0.05, xa, ita)
+    assert np.asarray(lad.converged).all()
+    X = R._decisions(fam, lad)
+    pp = P.PaddedProblem(spec)
+    jac = jax.jit(lambda x, z: jax.jacfwd(pp.residual)(x, S.make_context(z, 0.05)))
+    for k in (0, 7, 31):
+        inv = np.linalg.inv(np.asarray(jac(jnp.asarray(X[k]), zl[k])))
+        np.testing.assert_allclose(G[k], inv, rtol=0, atol=1e-9 * np.max(np.abs(inv)))
+
+
+@pytest.mark.parametrize("name", ["um-zvd", "ps-ei", "ei2h"])
+def test_ladder_table_equals_per_element_continuation(name):
+    """D110: a 33-zeta table through the ladder (chord steps for its nodes and lanes) against the same zetas solved
+    one by one by LM continuation from the anchor (``ladder=False``): same roots to 1e-11, every element
+    converged, residuals at round-off."""
+    z = np.linspace(0.0, 0.3, 33)
+    lad = solve_batch(name, OMEGA, z, 0.05)
+    own = solve_batch(name, OMEGA, z, 0.05, ladder=False)
+    assert np.asarray(lad.converged).all() and np.asarray(own.converged).all()
+    np.testing.assert_allclose(np.asarray(lad.times), np.asarray(own.times), rtol=0, atol=1e-11)
+    np.testing.assert_allclose(np.asarray(lad.amplitudes), np.asarray(own.amplitudes), rtol=0, atol=1e-11)
+    assert float(np.max(np.asarray(lad.residual))) <= 1e-13

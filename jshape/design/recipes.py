@@ -626,9 +626,9 @@ def _ladder_lanes(spec, zl, v, xa, va, ita):
     x0 = jnp.where(closed, P.closed_anchor(spec, v), xa)
     v0 = jnp.where(closed, v, va)
     c0 = make_context(0.0, v0)
-    # first node: from the anchor (zeta = 0, vtol of the anchor) to (zl[0], v)
+    # first node: from the anchor (zeta = 0, vtol of the anchor) to (zl[0], v), by the scan's own _continue (one
+    # instance of it in the program: a second one for the first node made the executable ~15 % larger)
     steps0 = jnp.where(closed, 1, jnp.maximum(1, jnp.ceil(jnp.abs(v - va) / _DVTOL - 1e-9))).astype(int)
-    x1, it1, s1 = _continue(p, x0, c0, make_context(zl[0], v), steps0, 30, return_s=True)
 
     def inverse(x, z):  # J^-1 = (J^T J)^-1 J^T at a node's root (Cholesky, no LAPACK; D62), for the chord (D110)
         J = p.jacobian(x, make_context(z, v))
@@ -667,20 +667,22 @@ def _ladder_lanes(spec, zl, v, xa, va, ita):
               & (jnp.max(jnp.abs(xc - guess), initial=0.0) <= 0.1))
         # once a node fails the path has ended (only the converged prefix is used): later nodes are skipped
         # instead of each burning its 24 retries (a real branch end, as 3H-EI's near 0.275: 72 -> 15 ms)
+        ok = ok & (k >= 1)  # the first node continues from the anchor
+        first = k == 0
+        start = jax.tree_util.tree_map(lambda a, b: jnp.where(first, a, b), c0, make_context(z0, v))
         xn, it, s = jax.lax.cond(
-            alive & ~ok, lambda: _continue(p, x0_, make_context(z0, v), c, 1, 30, guess=guess, return_s=True),
+            alive & ~ok, lambda: _continue(p, x0_, start, c, jnp.where(first, steps0, 1), 30, guess=guess,
+                                           return_s=True),
             lambda: (jnp.where(alive, xc, x0_), jnp.where(alive, kc, 0), jnp.where(alive, 1.0, 0.0)))
         gn = inverse(xn, zz)
         return ((xn, x0_, x1_, x2_), (zz, z0, z1, z2), (gn, g0, g1, g2), k + 1, alive & (s >= 1.0)), (xn, it, s, gn)
 
-    g1 = inverse(x1, zl[0])
-    _, (X, its, S, G) = jax.lax.scan(step, ((x1,) * 4, (zl[0],) * 4, (g1,) * 4, jnp.asarray(1), s1 >= 1.0), zl[1:])
-    X = jnp.concatenate([x1[None], X])
-    its = jnp.concatenate([jnp.atleast_1d(it1), its])
-    S = jnp.concatenate([jnp.atleast_1d(jnp.clip(s1, 0.0, 1.0)), jnp.clip(S, 0.0, 1.0)])
+    g_start = jnp.zeros((x0.shape[0],) * 2)
+    _, (X, its, S, G) = jax.lax.scan(step, ((x0,) * 4, (jnp.zeros(()),) * 4, (g_start,) * 4, jnp.asarray(0),
+                                            jnp.asarray(True)), zl)
     return (jax.vmap(lambda x, z, it: _result(p, x, make_context(z, v), jnp.asarray(1.0), ita + it,
-                                              jnp.asarray(1), method="continuation"))(X, zl, its), S,
-            jnp.concatenate([g1[None], G]))
+                                              jnp.asarray(1), method="continuation"))(X, zl, its), jnp.clip(S, 0.0, 1.0),
+            G)
 
 
 #: Nodes of the zeta ladder (fixed, so one compiled / exported ladder serves every table).
