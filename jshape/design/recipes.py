@@ -66,8 +66,11 @@ passes every filter) to the target, per element under ``vmap``.  One compiled
 kernel per family (:func:`_solve_kernel`, 16 lanes, applied chunk by chunk)
 serves single solves, small batches, the multi-start anchors and fallbacks; batches of
 >= 32 elements sharing one vtol go through a coarse zeta ladder instead (one
-continuation on 16-ish ladder points, cubic interpolation of the ladder roots as
-seeds, one vmapped Newton correction).  A final ``jax.lax.custom_root`` attaches
+continuation on 32 ladder nodes, each node by chord steps with the inverse
+Jacobian extrapolated from the last nodes' and LM continuation where they miss;
+cubic interpolation of the ladder's roots and inverse Jacobians as each element's
+seed and chord matrix; chord steps, then LM where they stop short of round-off,
+vmapped over the elements; D110).  A final ``jax.lax.custom_root`` attaches
 the implicit derivatives d(times, amplitudes)/d(zeta, vtol).
 
 Where the families exist

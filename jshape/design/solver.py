@@ -219,8 +219,8 @@ class SolveResult:
     duration: t_n / T0, T0 = 2 pi / omega); ``converged`` a *verified* solution:
     residual <= 1e-10, every structural inequality satisfied and, where the
     method has one, its optimality check passed (``method`` says which);
-    ``iterations`` Newton/LM (or optimiser) iterations spent on the returned
-    solution, continuation steps included; ``frequencies`` the free frequency
+    ``iterations`` Newton/LM, chord (D110) or optimiser iterations spent on the
+    returned solution, continuation steps included; ``frequencies`` the free frequency
     ratios (zeros, humps); ``n_valid`` how many seeds reached a valid root.
 
     How the solution is known to be right (``method`` and ``note``):
