@@ -348,8 +348,9 @@ def _kernel_sources():
     from . import solver as S
 
     return (_solve_lanes, _ladder_lanes, _correct_lanes, P.PaddedProblem, P.closed_anchor, P.FamilySpec,
-            P.family_spec, S.lm_solve, S.chord_solve, S.spd_solve, S._jacobian_of, S._continue, S._lerp_ctx, S._implicit,
-            S._valid, S._result, S._to_shaper, S.SolveResult, S.make_context, C.Context, C.Decision, Shaper)
+            P.family_spec, S.lm_solve, S.chord_solve, S.spd_solve, S._jacobian_of, S._continue, S._lerp_ctx,
+            S._implicit, S._valid, S._result, S._to_shaper, S.SolveResult, S.make_context, C.Context, C.Decision,
+            Shaper)
 
 
 @functools.lru_cache(maxsize=None)
@@ -639,8 +640,8 @@ def _ladder_lanes(spec, zl, v, xa, va, ita):
         return spd_solve(H + (1e-15 * jnp.trace(H) / H.shape[0] + 1e-300) * jnp.eye(H.shape[0]), J.T)
 
     def step(carry, zz):
-        # predictor (D66): Lagrange extrapolation through the last three nodes' roots (two, then one, at the
-        # start of the ladder); the corrector saves an LM iteration or two per node
+        # predictor (D66): Lagrange extrapolation through the last four nodes' roots (three, two, then one, at
+        # the start of the ladder); the corrector saves an iteration or two per node
         (x0_, x1_, x2_, x3_), (z0, z1, z2, z3), (g0, g1, g2, g3), k, alive = carry  # newest first; k: roots known
         lin = x0_ + (x0_ - x1_) * ((zz - z0) / jnp.where(k >= 2, z0 - z1, 1.0))
         d01, d02, d12 = z0 - z1, z0 - z2, z1 - z2
@@ -657,13 +658,15 @@ def _ladder_lanes(spec, zl, v, xa, va, ita):
             w4.append(wa)
         cubic = sum(wa * xa_ for wa, xa_ in zip(w4, (x0_, x1_, x2_, x3_)))
         guess = jnp.where(k >= 4, cubic, jnp.where(k >= 3, quad, jnp.where(k >= 2, lin, x0_)))
-        # the node by chord steps first (D110): the inverse Jacobian extrapolated from the last two nodes'; kept
-        # when it reaches round-off and passes _continue's own acceptance (structure filter, jump limit)
+        # the node by chord steps first (D110), with the inverse Jacobian extrapolated like the roots (cubically:
+        # linearly, its error set the rate, 3-4 iterations a node); kept when they stop at round-off and pass
+        # _continue's own acceptance (structure filter, jump limit)
         c = make_context(zz, v)
         gq = (g0 * ((zz - z1) * (zz - z2) / (d01 * d02)) - g1 * ((zz - z0) * (zz - z2) / (d01 * d12))
               + g2 * ((zz - z0) * (zz - z1) / (d02 * d12)))
         gc = sum(wa * ga for wa, ga in zip(w4, (g0, g1, g2, g3)))
-        g = jnp.where(k >= 4, gc, jnp.where(k >= 3, gq, g0 + (g0 - g1) * ((zz - z0) / jnp.where(k >= 2, z0 - z1, 1.0))))
+        gl = g0 + (g0 - g1) * ((zz - z0) / jnp.where(k >= 2, z0 - z1, 1.0))
+        g = jnp.where(k >= 4, gc, jnp.where(k >= 3, gq, jnp.where(k >= 2, gl, g0)))
         xc, _, kc, done = chord_solve(lambda y: p.residual(y, c), guess, g, _CHORD_ITERS)
         ok = (done & jnp.all(jnp.isfinite(xc))
               & (jnp.max(p.inequality(xc, c), initial=-1.0) <= TOL)
@@ -683,9 +686,9 @@ def _ladder_lanes(spec, zl, v, xa, va, ita):
     g_start = jnp.zeros((x0.shape[0],) * 2)
     _, (X, its, S, G) = jax.lax.scan(step, ((x0,) * 4, (jnp.zeros(()),) * 4, (g_start,) * 4, jnp.asarray(0),
                                             jnp.asarray(True)), zl)
-    return (jax.vmap(lambda x, z, it: _result(p, x, make_context(z, v), jnp.asarray(1.0), ita + it,
-                                              jnp.asarray(1), method="continuation"))(X, zl, its), jnp.clip(S, 0.0, 1.0),
-            G)
+    res = jax.vmap(lambda x, z, it: _result(p, x, make_context(z, v), jnp.asarray(1.0), ita + it, jnp.asarray(1),
+                                            method="continuation"))(X, zl, its)
+    return res, jnp.clip(S, 0.0, 1.0), G
 
 
 #: Nodes of the zeta ladder (fixed, so one compiled / exported ladder serves every table).
