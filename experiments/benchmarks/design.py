@@ -254,7 +254,8 @@ def main(argv=None):
                 "for the whole table; `ok` = converged flag (residual <= 1e-10, structure valid); `max res` = jshape's "
                 "max scaled residual; `np-ok` = jshape's answers checked by the independent NumPy residual of this "
                 "script; fsolve / SLSQP = SciPy loops (continuation from the same anchor; fsolve best of up to "
-                f"{FSOLVE_REPEAT_MAX} loops), their success rate (same NumPy check) and the ratio SciPy time / jshape steady time.\n",
+                f"{FSOLVE_REPEAT_MAX} loops), their success rate (same NumPy check) and the ratio SciPy time / "
+                "jshape steady time.\n",
                 "```", *out, "```", ""]
         write_page(args.out, "\n".join(text))  # keeps the page's dated sections
         print(f"wrote {args.out}")

@@ -640,40 +640,31 @@ def _ladder_lanes(spec, zl, v, xa, va, ita):
         return spd_solve(H + (1e-15 * jnp.trace(H) / H.shape[0] + 1e-300) * jnp.eye(H.shape[0]), J.T)
 
     def step(carry, zz):
-        # predictor (D66): Lagrange extrapolation through the last four nodes' roots (three, two, then one, at
-        # the start of the ladder); the corrector saves an iteration or two per node
-        (x0_, x1_, x2_, x3_), (z0, z1, z2, z3), (g0, g1, g2, g3), k, alive = carry  # newest first; k: roots known
-        lin = x0_ + (x0_ - x1_) * ((zz - z0) / jnp.where(k >= 2, z0 - z1, 1.0))
-        d01, d02, d12 = z0 - z1, z0 - z2, z1 - z2
-        d01, d02, d12 = (jnp.where(k >= 3, d, 1.0) for d in (d01, d02, d12))
-        quad = (x0_ * ((zz - z1) * (zz - z2) / (d01 * d02)) - x1_ * ((zz - z0) * (zz - z2) / (d01 * d12))
-                + x2_ * ((zz - z0) * (zz - z1) / (d02 * d12)))
-        zs = (z0, z1, z2, z3)
-        w4 = []  # cubic Lagrange weights through the last four nodes (from the fifth node on)
+        # predictor (D66): Lagrange extrapolation through the last min(k, 4) nodes (k = roots known so far: the
+        # last root alone, then lines, parabolas, cubics), of the roots and -- for the chord (D110) -- of the
+        # inverse Jacobians alike (linearly, the inverse's error set the rate: 3-4 iterations a node)
+        xs, zs, gs, k, alive = carry  # newest first
+        m = jnp.clip(k, 1, 4)
+        w = []
         for a in range(4):
-            wa = 1.0
+            wa = jnp.where(a < m, 1.0, 0.0)
             for b in range(4):
                 if b != a:
-                    wa = wa * (zz - zs[b]) / jnp.where(k >= 4, zs[a] - zs[b], 1.0)
-            w4.append(wa)
-        cubic = sum(wa * xa_ for wa, xa_ in zip(w4, (x0_, x1_, x2_, x3_)))
-        guess = jnp.where(k >= 4, cubic, jnp.where(k >= 3, quad, jnp.where(k >= 2, lin, x0_)))
-        # the node by chord steps first (D110), with the inverse Jacobian extrapolated like the roots (cubically:
-        # linearly, its error set the rate, 3-4 iterations a node); kept when they stop at round-off and pass
-        # _continue's own acceptance (structure filter, jump limit)
+                    use = (a < m) & (b < m)
+                    wa = wa * jnp.where(use, (zz - zs[b]) / jnp.where(use, zs[a] - zs[b], 1.0), 1.0)
+            w.append(wa)
+        guess = sum(wa * xa_ for wa, xa_ in zip(w, xs))
+        g = sum(wa * ga for wa, ga in zip(w, gs))
+        x0_, z0 = xs[0], zs[0]
+        # the node by chord steps first; kept when they stop at round-off and pass _continue's own acceptance
+        # (structure filter, jump limit)
         c = make_context(zz, v)
-        gq = (g0 * ((zz - z1) * (zz - z2) / (d01 * d02)) - g1 * ((zz - z0) * (zz - z2) / (d01 * d12))
-              + g2 * ((zz - z0) * (zz - z1) / (d02 * d12)))
-        gc = sum(wa * ga for wa, ga in zip(w4, (g0, g1, g2, g3)))
-        gl = g0 + (g0 - g1) * ((zz - z0) / jnp.where(k >= 2, z0 - z1, 1.0))
-        g = jnp.where(k >= 4, gc, jnp.where(k >= 3, gq, jnp.where(k >= 2, gl, g0)))
         xc, _, kc, done = chord_solve(lambda y: p.residual(y, c), guess, g, _CHORD_ITERS)
         ok = (done & jnp.all(jnp.isfinite(xc))
               & (jnp.max(p.inequality(xc, c), initial=-1.0) <= TOL)
-              & (jnp.max(jnp.abs(xc - guess), initial=0.0) <= 0.1))
+              & (jnp.max(jnp.abs(xc - guess), initial=0.0) <= 0.1) & (k >= 1))  # node 0: from the anchor
         # once a node fails the path has ended (only the converged prefix is used): later nodes are skipped
         # instead of each burning its 24 retries (a real branch end, as 3H-EI's near 0.275: 72 -> 15 ms)
-        ok = ok & (k >= 1)  # the first node continues from the anchor
         first = k == 0
         start = jax.tree_util.tree_map(lambda a, b: jnp.where(first, a, b), c0, make_context(z0, v))
         xn, it, s = jax.lax.cond(
@@ -681,7 +672,7 @@ def _ladder_lanes(spec, zl, v, xa, va, ita):
                                            return_s=True),
             lambda: (jnp.where(alive, xc, x0_), jnp.where(alive, kc, 0), jnp.where(alive, 1.0, 0.0)))
         gn = inverse(xn, zz)
-        return ((xn, x0_, x1_, x2_), (zz, z0, z1, z2), (gn, g0, g1, g2), k + 1, alive & (s >= 1.0)), (xn, it, s, gn)
+        return ((xn, *xs[:3]), (zz, *zs[:3]), (gn, *gs[:3]), k + 1, alive & (s >= 1.0)), (xn, it, s, gn)
 
     g_start = jnp.zeros((x0.shape[0],) * 2)
     _, (X, its, S, G) = jax.lax.scan(step, ((x0,) * 4, (jnp.zeros(()),) * 4, (g_start,) * 4, jnp.asarray(0),
