@@ -51,14 +51,21 @@ def run_blocks(call, blocks):
     returns before the block runs); every block is the same program on its own rows, so the result is the one
     of the sequential loop, bit for bit (tests/test_sharding.py).
     """
+    return submit_blocks(call, blocks)()
+
+
+def submit_blocks(call, blocks):
+    """:func:`run_blocks` in two halves: dispatch the blocks and return a function that waits for their NumPy
+    results, so that the calling thread can do its own work (host logic, another program) while they run.  Where
+    the blocks run in the calling thread (one block, one core, or a block's own call), they run when waited for."""
     to_host = lambda out: jax.tree.map(np.asarray, out)  # noqa: E731
     nested = threading.current_thread().name.startswith(_POOL_PREFIX)  # a block's own call: no waiting on the pool
     if len(blocks) <= 1 or host_threads() <= 1 or nested:
-        return [to_host(call(b)) for b in blocks]
+        return lambda: [to_host(call(b)) for b in blocks]
     first = call(blocks[0])
     pool = _pool()
     futures = [pool.submit(to_host, first)] + [pool.submit(lambda b: to_host(call(b)), b) for b in blocks[1:]]
-    return [f.result() for f in futures]
+    return lambda: [f.result() for f in futures]
 
 
 _POOL_PREFIX = "jshape-rows"

@@ -100,7 +100,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import _xla, validation as _v
-from .._sharding import mesh as _mesh, resolve_devices, run_blocks
+from .._sharding import mesh as _mesh, resolve_devices, run_blocks, submit_blocks
 from ..types import Shaper, _unchecked
 from . import constraints as C
 from . import padded as P
@@ -347,7 +347,7 @@ def _kernel_sources():
     """What the family kernels' programs are built from (an edit to any makes their shipped exports stale)."""
     from . import solver as S
 
-    return (_solve_lanes, _ladder_lanes, _correct_lanes, P.PaddedProblem, P.closed_anchor, P.FamilySpec,
+    return (_solve_lanes, _ladder_lanes, _correct_lanes, _ladder_seeds, P.PaddedProblem, P.closed_anchor, P.FamilySpec,
             P.family_spec, S.lm_solve, S.chord_solve, S.spd_solve, S._jacobian_of, S._continue, S._lerp_ctx,
             S._implicit, S._valid, S._result, S._to_shaper, S.SolveResult, S.make_context, C.Context, C.Decision,
             Shaper)
@@ -382,7 +382,7 @@ def _flat(fn):
 #: output, XLA options).  Single solves compile at backend optimisation level 0 (compile time dominates them); the table
 #: kernels (ladder, corrector) at the default level (their run time dominates a 301-zeta table: 2x faster); all
 #: with the legacy fusion emitters where measured (jshape._xla, D76).
-EXPORTED = {"solve_lanes": ("_solve_lanes", 1, FAST_COMPILE), "ladder_lanes": ("_ladder_lanes", 2, _xla.DEFAULT),
+EXPORTED = {"solve_lanes": ("_solve_lanes", 1, FAST_COMPILE), "ladder_lanes": ("_ladder_lanes", 3, _xla.DEFAULT),
             "correct_lanes": ("_correct_lanes", 0, _xla.DEFAULT),
             "correct_lanes_wide": ("_correct_lanes", 0, _xla.DEFAULT)}
 _JITTED = {}
@@ -430,8 +430,9 @@ def export_examples():
                  np.full(L, 0.05), np.zeros(L, np.int64), np.ones(L, np.int64)]
         ladder = [np.linspace(0.0, 0.3, _LADDER_NODES), np.float64(0.05), np.zeros(M), np.float64(0.05),
                   np.int64(0)]
-        correct, wide = ([np.zeros((C_, M)), np.ones(C_), np.zeros(C_), np.full(C_, 0.05),
-                          np.full(C_, _CORRECT_ITERS, np.int64), np.zeros((C_, M, M))]
+        nodes = [np.zeros((_LADDER_NODES, M)), np.zeros((_LADDER_NODES, M, M)), np.ones(_LADDER_NODES, bool),
+                 np.ones(_LADDER_NODES), np.linspace(0.0, 0.3, _LADDER_NODES)]
+        correct, wide = ([*nodes, np.ones(C_), np.zeros(C_), np.full(C_, 0.05), np.full(C_, _CORRECT_ITERS, np.int64)]
                          for C_ in (_CORRECT_CHUNK, _CORRECT_WIDE))
         for name, args in (("solve_lanes", solve), ("ladder_lanes", ladder), ("correct_lanes", correct),
                            ("correct_lanes_wide", wide)):
@@ -583,12 +584,45 @@ def _run_from_anchor(fam, om, z, v, steps, xa, ita, nva, n_devices=1):
                 np.full((n,), int(ita)), np.full((n,), int(nva)), n_devices)  # (result, reached)
 
 
-def _correct_lanes(spec, X0, omega, zeta, vtol, iters, G0):
-    """Corrector from per-element seeds X0 [N, M] (ladder interpolation): chord iterations with the ladder's
-    inverse Jacobians interpolated to the element's zeta, G0 [N, M, M] (D110), then LM where they stop short of
+def _ladder_seeds(Xl, Gl, okl, Sl, zl, zeta, iters):
+    """Seeds of the corrector's lanes from the ladder, on the device (D111): cubic Lagrange interpolation of the
+    roots Xl [L, M] and inverse Jacobians Gl [L, M, M] on the 4 nearest nodes of the converged prefix (the first
+    K nodes, ``okl`` [L]; targets beyond it extrapolate and are caught by the convergence check), and the lanes'
+    iteration budgets, 0 for a lane beyond the point where the ladder's own path stopped inside its first failed
+    node's step, ``zl[K - 1] + Sl[K] (zl[K] - zl[K - 1])`` (the branch may end there: such a lane is left to the
+    probe, D69 / D99, and does not run the corrector to its limit).  The interpolation is written as the first
+    node plus weighted differences, so a ladder of one repeated root seeds exactly that root (the evaluations
+    of a flagged lane's last root, D99)."""
+    L = zl.shape[0]
+    K = jnp.where(jnp.all(okl), L, jnp.argmin(okl))
+    h = zl[1] - zl[0]
+    j0 = jnp.clip(jnp.floor(zeta / h).astype(int) - 1, 0, jnp.maximum(K - 4, 0))
+    idx = j0[:, None] + jnp.arange(4)[None, :]
+    nodes = zl[idx]
+    w = []
+    for a in range(4):
+        wa = jnp.ones_like(zeta)
+        for b in range(4):
+            if a != b:
+                wa = wa * (zeta - nodes[:, b]) / (nodes[:, a] - nodes[:, b])
+        w.append(wa)
+    w = jnp.stack(w[1:], axis=1)                                        # [n, 3]: the weights of nodes 1..3
+    X, G = Xl[idx], Gl[idx]
+    X0 = X[:, 0] + jnp.einsum("na,nam->nm", w, X[:, 1:] - X[:, :1])
+    G0 = G[:, 0] + jnp.einsum("na,namk->nmk", w, G[:, 1:] - G[:, :1])
+    Kc = jnp.clip(K, 1, L - 1)
+    z_stop = jnp.where(K < L, zl[Kc - 1] + jnp.clip(Sl[Kc], 0.0, 1.0) * (zl[Kc] - zl[Kc - 1]), jnp.inf)
+    return X0, G0, jnp.where(zeta > z_stop, 0, iters)
+
+
+def _correct_lanes(spec, Xl, Gl, okl, Sl, zl, omega, zeta, vtol, iters):
+    """Corrector of lanes seeded from the ladder (:func:`_ladder_seeds`, in the same program: the ladder's
+    outputs go from one program to the next without a trip through the host, D111): chord iterations with the
+    ladder's inverse Jacobians interpolated to the element's zeta (D110), then LM where they stop short of
     round-off; at most ``iters`` [N] iterations in all per element (0: the seed's own result, its residual at
     the element's (zeta, vtol) -- a flagged element's last root, D99), IFT polish, result."""
     p = P.PaddedProblem(spec)
+    X0, G0, iters = _ladder_seeds(Xl, Gl, okl, Sl, zl, zeta, iters)
 
     def one(x0, w, z, v, n, g):
         c = make_context(z, v)
@@ -621,10 +655,11 @@ _CORRECT_WIDE = 160
 
 
 def _ladder_lanes(spec, zl, v, xa, va, ita):
-    """Sequential continuation along the ladder zl (node k from node k - 1), one scan; returns (results, s, G): s[k]
-    is the fraction of the step into node k the path reached (1: converged; at the first failed node, the last
-    root on its path -- the node's result -- sits at zl[k - 1] + s[k] (zl[k] - zl[k - 1]); 0 after it); G[k] the
-    inverse Jacobian at node k's root, which the next node's and the corrector's chord iterations use (D110)."""
+    """Sequential continuation along the ladder zl (node k from node k - 1), one scan; returns (results, s, G, X):
+    s[k] is the fraction of the step into node k the path reached (1: converged; at the first failed node, the
+    last root on its path -- the node's result -- sits at zl[k - 1] + s[k] (zl[k] - zl[k - 1]); 0 after it); G[k]
+    the inverse Jacobian at node k's root, which the next node's and the corrector's chord iterations use (D110);
+    X[k] the root itself (padded decision vector), the corrector's seeds (D111)."""
     p = P.PaddedProblem(spec)
     closed = spec.closed_kind > 0
     x0 = jnp.where(closed, P.closed_anchor(spec, v), xa)
@@ -679,7 +714,7 @@ def _ladder_lanes(spec, zl, v, xa, va, ita):
                                             jnp.asarray(True)), zl)
     res = jax.vmap(lambda x, z, it: _result(p, x, make_context(z, v), jnp.asarray(1.0), ita + it, jnp.asarray(1),
                                             method="continuation"))(X, zl, its)
-    return res, jnp.clip(S, 0.0, 1.0), G
+    return res, jnp.clip(S, 0.0, 1.0), G, X
 
 
 #: Nodes of the zeta ladder (fixed, so one compiled / exported ladder serves every table).
@@ -705,76 +740,53 @@ def _ladder(fam, om, z, v, xa, ita, nva):
     its roots as seeds, one vmapped Newton correction; lanes that fail fall back to per-element
     continuation, except those beyond the point where the ladder's own path stopped (the branch may end
     there): a probe ladder of their lowest zeta, run at once with the correction, either confirms the end
-    (they are flagged in one pass, D69) or the lanes are continued one by one (D99)."""
+    (they are flagged in one pass, D69) or the lanes are continued one by one (D99).  The corrector's chunks
+    take the ladder's outputs on the device and are dispatched before the ladder has run (D111): the host
+    reads the ladder only to decide the probe, while the chunks run."""
     zn = np.asarray(z)
     zmax = float(zn.max())
     L = _LADDER_NODES
     zl = np.linspace(0.0, zmax, L)
     vl = float(np.asarray(v)[0])
     spec = _spec(fam.name)
-    lad, reach, G = _ladder_call(fam, spec, zl, vl, xa, ita)
-    okl = np.asarray(lad.converged)
-    K = L if okl.all() else int(np.argmin(okl))  # converged prefix of the ladder (the branch may end)
-    if K < 4:
-        return None, None
-    # where the ladder's own path stopped when a node failed (inside that node's step): the branch may end there
-    z_stop = zl[K - 1] + float(np.asarray(reach)[K]) * (zl[K] - zl[K - 1]) if K < L else np.inf
-    Xl = _decisions(fam, lad)[:K]
-    zl = zl[:K]
-    # cubic Lagrange interpolation on the 4 nearest ladder nodes (targets beyond the prefix extrapolate
-    # and are caught by the corrector's convergence check)
-    h = zl[1] - zl[0]
-    j0 = np.clip(np.floor(zn / h).astype(int) - 1, 0, K - 4)
-    idx = j0[:, None] + np.arange(4)[None, :]
-    nodes = zl[idx]
-    w = np.ones((zn.size, 4))
-    for a in range(4):
-        for b in range(4):
-            if a != b:
-                w[:, a] *= (zn - nodes[:, b]) / (nodes[:, a] - nodes[:, b])
-    X0 = np.einsum("na,nam->nm", w, Xl[idx])
-    G0 = np.einsum("na,namk->nmk", w, G[:K][idx])  # the chord's inverse Jacobians, interpolated alike (D110)
+    lad_d, S_d, G_d, X_d = _kernel_call("ladder_lanes", spec, _ladder_args(zl, vl, xa, ita))
+    nodes = (X_d, G_d, lad_d.converged, S_d, jax.device_put(zl))
     n = zn.size
     om, v = np.asarray(om, np.float64), np.asarray(v, np.float64)
-    # lanes beyond the point where the ladder's own path stopped (inside its first failed node's step: the branch
-    # may end there) are not corrected: their seeds would extrapolate past the end, and a lane that fails runs the
-    # corrector to its iteration limit, the critical path of its chunk (3H-EI: 56 ms of a 118 ms table).  A probe
-    # ladder of their lowest zeta decides for all of them (D69), at once with the corrector's chunks (D99).
+    wait = submit_blocks(lambda b: _kernel_call(b[0], spec, b[1]), _correct_blocks(nodes, om, zn, v, _CORRECT_ITERS))
+    okl, reach = np.asarray(lad_d.converged), np.asarray(S_d)
+    K = L if okl.all() else int(np.argmin(okl))  # converged prefix of the ladder (the branch may end)
+    if K < 4:
+        wait()
+        return None, None
+    # where the ladder's own path stopped when a node failed (inside that node's step): the branch may end there;
+    # lanes beyond it were given no corrector iterations (their seeds would extrapolate past the end, and a lane
+    # that fails runs the corrector to its iteration limit, the critical path of its chunk -- 3H-EI: 56 ms of a
+    # 118 ms table); a probe ladder of their lowest zeta decides for all of them (D69), run here while the chunks
+    # run (D99)
+    z_stop = zl[K - 1] + float(reach[K]) * (zl[K] - zl[K - 1]) if K < L else np.inf
     beyond = zn > z_stop
     ic, ib = np.flatnonzero(~beyond), np.flatnonzero(beyond)
-    blocks = _correct_blocks(X0[ic], om[ic], zn[ic], v[ic], _CORRECT_ITERS, G0[ic])
-    nblocks = len(blocks)
+    probe = None
     if ib.size:
         j = ib[np.argmin(zn[ib])]
-        blocks.append(("probe", None))
-
-    def block(b):
-        if b[0] == "probe":
-            return _ladder_probe(fam, spec, float(zn[j]), vl, xa, ita, om[j])
-        return _kernel_call(b[0], spec, b[1])
-
-    # independent tasks, dispatched from host threads so that they run at once on the cores (D73); the chunks first
-    # (a chunk's dispatch returns at once, the probe's waits for its ladder)
-    parts = run_blocks(block, blocks)
+        probe = _ladder_probe(fam, spec, float(zn[j]), vl, xa, ita, om[j])
+    res = _unpad(fam, jax.tree_util.tree_map(lambda *a: np.concatenate(a)[:n], *wait()))
     reached = np.stack([zn, np.full(n, vl)], axis=1)
-    groups = []
-    if ic.size:
-        res = _unpad(fam, jax.tree_util.tree_map(lambda *a: np.concatenate(a)[:ic.size], *parts[:nblocks]))
-        # lanes that failed the correction retry their own continuation
-        bad = ~np.asarray(res.converged)
-        if bad.any():
-            ia = ic[bad]
-            sub, sub_reached = _run_from_anchor(fam, om[ia], zn[ia], v[ia], _steps(fam, zn[ia], v[ia], None), xa, ita,
-                                                nva)
-            reached[ia] = np.asarray(sub_reached)
-            res = _put_lanes(res, sub, np.flatnonzero(bad))
-        groups.append((ic, res))
+    # lanes that failed the correction retry their own continuation
+    bad = ~np.asarray(res.converged) & ~beyond
+    if bad.any():
+        ia = np.flatnonzero(bad)
+        sub, sub_reached = _run_from_anchor(fam, om[ia], zn[ia], v[ia], _steps(fam, zn[ia], v[ia], None), xa, ita,
+                                            nva)
+        reached[ia] = np.asarray(sub_reached)
+        res = _put_lanes(res, sub, ia)
     if ib.size:
         # the probe's path is independent of the ladder's: if it stops before the lowest lane beyond, every such lane
         # carries its last root, its end point (where the branch ends, diagnosed like any per-element path) and that
         # root's own residual at the lane's (zeta, vtol), as a per-element path reports it; if it gets there, the
         # ladder's stop was not the branch's end and every such lane gets its own continuation
-        one, one_reached = parts[-1]
+        one, one_reached = probe if probe is not None else (None, None)
         if one is None:  # the probe ladder failed at its first nodes: the lone lane's own continuation decides
             one, one_reached = _run_from_anchor(fam, om[[j]], zn[[j]], v[[j]], _steps(fam, zn[[j]], v[[j]], None),
                                                 xa, ita, nva)
@@ -785,54 +797,42 @@ def _ladder(fam, om, z, v, xa, ita, nva):
         else:
             x = _decisions(fam, dataclasses.replace(
                 one, shaper=Shaper(one.shaper.amplitudes, np.asarray(one.shaper.times) * om[j])))[0]
-            evals = _correct_blocks(np.broadcast_to(x, (ib.size, x.size)), om[ib], zn[ib], v[ib], 0)
-            sub = _unpad(fam, jax.tree_util.tree_map(lambda *a: np.concatenate(a)[:ib.size],
-                                                     *run_blocks(lambda b: _kernel_call(b[0], spec, b[1]), evals)))
+            # the last root evaluated at each lane's (zeta, vtol): a ladder of that one root, no iterations
+            held = (np.broadcast_to(x, (L, x.size)), np.zeros((L, x.size, x.size)), np.ones(L, bool), np.ones(L), zl)
+            sub = _unpad(fam, jax.tree_util.tree_map(lambda *a: np.concatenate(a)[:ib.size], *run_blocks(
+                lambda b: _kernel_call(b[0], spec, b[1]), _correct_blocks(held, om[ib], zn[ib], v[ib], 0))))
             sub = dataclasses.replace(sub, iterations=np.repeat(np.asarray(one.iterations)[:1], ib.size))
             reached[ib] = np.asarray(one_reached)[0]
-        groups.append((ib, sub))
-    return _merge_lanes(n, groups), reached
+        res = _put_lanes(res, sub, ib)
+    return res, reached
 
 
-def _correct_blocks(X0, om, z, v, iters, G0=None):
-    """The corrector's chunks (kernel name, lane arguments) for seeds X0 [k, M] at (om, z, v) [k] and the chord's
-    inverse Jacobians G0 [k, M, M] (None: zeros, for ``iters`` 0): wide chunks for long batches, the narrow one
-    for short ones (cheaper alone, and paired on two cores), the last lane repeated to a whole chunk (one
-    compiled, exported corrector per chunk size)."""
+def _correct_blocks(nodes, om, z, v, iters):
+    """The corrector's chunks (kernel name, arguments) for the lanes (om, z, v) [k] seeded from the ladder
+    ``nodes`` (roots, inverse Jacobians, converged flags, path fractions, zetas: :func:`_ladder_seeds`): wide
+    chunks for long batches, the narrow one for short ones (cheaper alone, and paired on two cores), the last
+    lane repeated to a whole chunk (one compiled, exported corrector per chunk size)."""
     k = z.size
     if not k:
         return []
     name, C_ = ("correct_lanes_wide", _CORRECT_WIDE) if k > 4 * _CORRECT_CHUNK else ("correct_lanes", _CORRECT_CHUNK)
     m = -(-k // C_) * C_
-    M = np.shape(X0)[1]
-    G0 = np.zeros((k, M, M)) if G0 is None else G0
-    cols = [np.asarray(a, np.float64) for a in (X0, om, z, v)] + [np.full(k, iters, np.int64),
-                                                                   np.asarray(G0, np.float64)]
+    cols = [np.asarray(a, np.float64) for a in (om, z, v)] + [np.full(k, iters, np.int64)]
     cols = [np.concatenate([c, np.repeat(c[-1:], m - k, axis=0)]) for c in cols]
-    return [(name, tuple(c[i:i + C_] for c in cols)) for i in range(0, m, C_)]
-
-
-def _merge_lanes(n, groups):
-    """One result of ``n`` lanes from (lane indices, result of those lanes) groups that cover them (NumPy)."""
-    if len(groups) == 1:  # one group is every lane in order (a table that does not cross a branch end): no copy
-        return groups[0][1]
-
-    def merge(*leaves):
-        out = np.empty((n,) + np.shape(leaves[0])[1:], np.result_type(*leaves))
-        for (idx, _), a in zip(groups, leaves):
-            out[idx] = a
-        return out
-
-    return jax.tree_util.tree_map(merge, *(r for _, r in groups))
+    return [(name, (*nodes, *(c[i:i + C_] for c in cols))) for i in range(0, m, C_)]
 
 
 def _ladder_call(fam, spec, zl, vl, xa, ita):
     """The exported ladder on nodes ``zl`` at vtol ``vl``: (unpadded NumPy results, path fractions s, the nodes'
     inverse Jacobians G)."""
-    args = (np.asarray(zl, np.float64), np.float64(vl), np.asarray(xa, np.float64), np.float64(_VTOL_ANCHOR),
-            np.int64(ita))
-    lad, S, G = _kernel_call("ladder_lanes", spec, args)
+    lad, S, G, _ = _kernel_call("ladder_lanes", spec, _ladder_args(zl, vl, xa, ita))
     return _unpad(fam, jax.tree_util.tree_map(np.asarray, lad)), np.asarray(S), np.asarray(G)
+
+
+def _ladder_args(zl, vl, xa, ita):
+    """The ladder kernel's arguments after the spec: nodes, vtol, the anchor, its vtol and iterations."""
+    return (np.asarray(zl, np.float64), np.float64(vl), np.asarray(xa, np.float64), np.float64(_VTOL_ANCHOR),
+            np.int64(ita))
 
 
 def _ladder_probe(fam, spec, zj, vl, xa, ita, omega):
