@@ -4,7 +4,7 @@
 
 Run after changing any source a kernel depends on (tests/test_exported.py fails until then).  Exports are
 lowered for the CPU at the shapes the library calls them with: the family kernels at every size tier of
-jshape.design.padded.TIERS (five), the convex path's and the command optimiser's shape-keyed kernels
+jshape.design.padded.TIERS (six), the convex path's and the command optimiser's shape-keyed kernels
 (jshape._exported.ShapeKeyed) at every argument structure met by the workloads in :func:`convex_workloads` (the
 README's and the tutorial's problems, and the fronts of every family), :func:`command_workloads` (the README's
 and the latency benchmark's optimize_command) and :func:`scan_workloads` (the every-kind band scan of the thesis

@@ -30,10 +30,12 @@ from ..types import pytree_dataclass
 from . import constraints as C
 
 #: Size tiers (impulses, features, free frequencies): every family uses the first that holds it, so ZV does not pay
-#: for PS-3H-EI's 9 impulses and 7 features -- tiny: ZV, ZVD, PS/UM-ZV (6 unknowns); small: ZVDD, ZVDDD, EI, EI-TD,
-#: PS/UM-ZVD, PS/UM-EI (11); medium: 2H-EI, PS/UM-2H-EI, PS/UM-ZVDD (17); dense: 3H-EI (15); large: PS/UM-3H-EI,
-#: PS/UM-ZVDDD (23, every family fits).  One compiled kernel per tier (docs/decisions.md D18, D106).
-TIERS = {"tiny": (3, 2, 1), "small": (5, 4, 2), "medium": (7, 5, 4), "dense": (5, 7, 6), "large": (9, 7, 6)}
+#: for PS-3H-EI's 9 impulses and 7 features -- tiny: ZV, ZVD, PS/UM-ZV (6 unknowns); compact: ZVDD, ZVDDD, PS/UM-ZVD
+#: (10; like tiny, one free frequency: no band samples, D112); small: EI, EI-TD, PS/UM-EI (11); medium: 2H-EI,
+#: PS/UM-2H-EI, PS/UM-ZVDD (17); dense: 3H-EI (15); large: PS/UM-3H-EI, PS/UM-ZVDDD (23, every family fits).  One
+#: compiled kernel per tier (docs/decisions.md D18, D106, D112).
+TIERS = {"tiny": (3, 2, 1), "compact": (5, 4, 1), "small": (5, 4, 2), "medium": (7, 5, 4), "dense": (5, 7, 6),
+         "large": (9, 7, 6)}
 N_MAX, F_MAX, FREE_MAX = TIERS["large"]
 M = N_MAX + (N_MAX - 1) + FREE_MAX
 
@@ -361,9 +363,9 @@ class PaddedProblem:
         model = jnp.where((sp.below > 0) & (sp.below < sp.n_free),
                           f[jnp.clip(sp.below - 1, 0, FREE_MAX - 1)] - 1.0 + _FREQ_GAP, -1.0)
         # BandBetween: V <= vtol (1 + 1e-7) between the outer zeros.  A tier with fewer than two free frequencies
-        # (tiny: ZV, ZVD, PS/UM-ZV) has no band family (family_spec refuses one), so its programs skip the
-        # _BAND_SAMPLES x N complex exponentials (static, from the shapes: a runtime cond cost more than it saved,
-        # D110)
+        # (tiny, compact: the ZV and ZVD^k families) has no band family (family_spec refuses one), so its programs
+        # skip the _BAND_SAMPLES x N complex exponentials (static, from the shapes: a runtime cond cost more than it
+        # saved, D110)
         if FREE_MAX < _BAND_FREE_MIN:
             band = jnp.full((_BAND_SAMPLES,), -1.0)
         else:
