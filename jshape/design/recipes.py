@@ -347,10 +347,10 @@ def _kernel_sources():
     """What the family kernels' programs are built from (an edit to any makes their shipped exports stale)."""
     from . import solver as S
 
-    return (_solve_lanes, _ladder_lanes, _correct_lanes, _ladder_seeds, P.PaddedProblem, P.closed_anchor, P.FamilySpec,
-            P.family_spec, S.lm_solve, S.chord_solve, S.spd_solve, S._jacobian_of, S._continue, S._lerp_ctx,
-            S._implicit, S._valid, S._result, S._to_shaper, S.SolveResult, S.make_context, C.Context, C.Decision,
-            Shaper)
+    return (_solve_lanes, _ladder_lanes, _correct_lanes, _ladder_seeds, P.PaddedProblem, P.closed_anchor,
+            P.FamilySpec, P.family_spec, S.lm_solve, S.chord_solve, S.spd_solve, S._jacobian_of, S._continue,
+            S._lerp_ctx, S._implicit, S._checks, S._valid, S._result, S._to_shaper, S.SolveResult, S.make_context,
+            C.Context, C.Decision, Shaper)
 
 
 @functools.lru_cache(maxsize=None)
@@ -632,7 +632,8 @@ def _correct_lanes(spec, Xl, Gl, okl, Sl, zl, omega, zeta, vtol, iters):
         n_lm = jnp.where(done, 0, n - k)
         x, res, it = lm_solve(F, x, n_lm, jac=lambda y: p.jacobian(y, cs), r0=r)
         x = _implicit(p, x, c)
-        return _result(p, x, c, w, k + it, jnp.asarray(1), method="continuation")
+        # res is max|F| at x (the chord's or LM's last residual): not evaluated again (7-20 % of a chunk, D113)
+        return _result(p, x, c, w, k + it, jnp.asarray(1), method="continuation", eq_max=res)
 
     return jax.vmap(one)(X0, omega, zeta, vtol, iters, G0)
 

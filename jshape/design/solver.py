@@ -486,10 +486,17 @@ def _implicit(problem, x, ctx, max_iter=0):
     return jax.lax.custom_root(f, x, solve, tangent_solve)
 
 
+def _checks(problem, x, ctx, tol=TOL, eq_max=None):
+    """(violation, valid) of x: the scaled constraint residual max(|eq|, max(ineq, 0)) (``problem.violation``) and
+    whether every constraint holds to ``tol`` with x finite.  ``eq_max``: max |eq| at x when the caller has it
+    (a Newton's last residual), so that the equalities are not evaluated again (D113)."""
+    e = jnp.max(jnp.abs(problem.residual(x, ctx)), initial=0.0) if eq_max is None else eq_max
+    g = jnp.max(problem.inequality(x, ctx), initial=-1.0)
+    return jnp.maximum(e, jnp.maximum(g, 0.0)), (e <= tol) & (g <= tol) & jnp.all(jnp.isfinite(x))
+
+
 def _valid(problem, x, ctx, tol=TOL):
-    ok_eq = jnp.max(jnp.abs(problem.residual(x, ctx)), initial=0.0) <= tol
-    ok_in = jnp.max(problem.inequality(x, ctx), initial=-1.0) <= tol
-    return ok_eq & ok_in & jnp.all(jnp.isfinite(x))
+    return _checks(problem, x, ctx, tol)[1]
 
 
 def _select(problem, X, ctx, iters):
@@ -527,13 +534,15 @@ def _solve_square(problem, X0, ctx, omega, max_iter=60):
     return _result(problem, x, ctx, omega, it, n_valid)
 
 
-def _result(problem, x, ctx, omega, it, n_valid, method="general"):
+def _result(problem, x, ctx, omega, it, n_valid, method="general", eq_max=None):
+    """The :class:`SolveResult` of x (``eq_max``: see :func:`_checks`)."""
     d = problem.unpack(x)
+    violation, valid = _checks(problem, x, ctx, eq_max=eq_max)
     return SolveResult(
         shaper=_to_shaper(problem, x, omega),
-        residual=problem.violation(x, ctx),
+        residual=violation,
         objective=problem.objective(d, ctx),
-        converged=_valid(problem, x, ctx),
+        converged=valid,
         iterations=it,
         frequencies=d.freqs,
         n_valid=n_valid,
