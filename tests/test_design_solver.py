@@ -423,3 +423,41 @@ def test_ladder_table_equals_per_element_continuation(name):
     np.testing.assert_allclose(np.asarray(lad.times), np.asarray(own.times), rtol=0, atol=1e-11)
     np.testing.assert_allclose(np.asarray(lad.amplitudes), np.asarray(own.amplitudes), rtol=0, atol=1e-11)
     assert float(np.max(np.asarray(lad.residual))) <= 1e-13
+
+
+def test_corrector_seeds_interpolate_the_ladder_cubically_and_stop_at_its_end():
+    """D111: the corrector's in-program seeds (``R._ladder_seeds``) against closed forms.  Nodes holding a cubic
+    in zeta (and inverses holding another) are interpolated exactly (Lagrange on four nodes is exact for cubics:
+    numpy.polyval of the same coefficients, to 1e-12); a ladder of one repeated root seeds exactly that root, bit
+    for bit (a flagged lane's last root, D99); with the path stopped inside node K's step at fraction s, lanes
+    beyond z_stop = zl[K - 1] + s (zl[K] - zl[K - 1]) get no iterations and the rest keep theirs."""
+    import jax.numpy as jnp
+
+    L, M = R._LADDER_NODES, 3
+    zl = np.linspace(0.0, 0.3, L)
+    rng = np.random.default_rng(7)
+    cx, cg = rng.normal(size=(4, M)), rng.normal(size=(4, M, M))
+    cubic = lambda c, z: sum(c[k] * np.multiply.outer(z, np.ones(c.shape[1:])) ** (3 - k) for k in range(4))  # noqa: E731
+    z = np.sort(rng.uniform(0.0, 0.3, 41))
+    iters = np.full(z.size, 30)
+    ok, s = np.ones(L, bool), np.ones(L)
+    X0, G0, n = R._ladder_seeds(jnp.asarray(cubic(cx, zl)), jnp.asarray(cubic(cg, zl)), ok, s, jnp.asarray(zl),
+                                jnp.asarray(z), jnp.asarray(iters))
+    want_x = np.stack([np.polyval(cx[:, m], z) for m in range(M)], axis=1)
+    np.testing.assert_allclose(np.asarray(X0), want_x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(G0), cubic(cg, z), rtol=0, atol=1e-12)
+    assert np.array_equal(np.asarray(n), iters)
+    # one repeated root: exactly that root, zero inverses
+    x = rng.normal(size=M)
+    X0, G0, _ = R._ladder_seeds(jnp.asarray(np.broadcast_to(x, (L, M))), jnp.zeros((L, M, M)), ok, s,
+                                jnp.asarray(zl), jnp.asarray(z), jnp.asarray(iters))
+    assert np.array_equal(np.asarray(X0), np.broadcast_to(x, (z.size, M))) and not np.asarray(G0).any()
+    # the path stopped at 40 % of the step into node K = 20 (nodes K.. not converged)
+    K, frac = 20, 0.4
+    ok = np.arange(L) < K
+    s = np.where(ok, 1.0, 0.0)
+    s[K] = frac
+    _, _, n = R._ladder_seeds(jnp.asarray(cubic(cx, zl)), jnp.asarray(cubic(cg, zl)), ok, s, jnp.asarray(zl),
+                              jnp.asarray(z), jnp.asarray(iters))
+    z_stop = zl[K - 1] + frac * (zl[K] - zl[K - 1])
+    assert np.array_equal(np.asarray(n), np.where(z > z_stop, 0, 30)) and 0 < np.sum(z > z_stop) < z.size
