@@ -104,9 +104,8 @@ from .._sharding import mesh as _mesh, resolve_devices, run_blocks, submit_block
 from ..types import Shaper, _unchecked
 from . import constraints as C
 from . import padded as P
-from .solver import (FAST_COMPILE, Problem, SolveResult, TOL, chord_solve, lm_solve, make_context, spd_solve, _continue,
-                     _implicit, _result,
-                     check_feasible)
+from .solver import (FAST_COMPILE, Problem, SolveResult, TOL, check_feasible, chord_solve, lm_solve, make_context,
+                     spd_solve, _continue, _implicit, _result)
 
 #: Nominal continuation step in zeta (the first step is zeta / ceil(zeta / _DZETA); adaptive after).
 _DZETA = 0.05
@@ -347,10 +346,10 @@ def _kernel_sources():
     """What the family kernels' programs are built from (an edit to any makes their shipped exports stale)."""
     from . import solver as S
 
-    return (_solve_lanes, _ladder_lanes, _correct_lanes, _ladder_seeds, P.PaddedProblem, P.closed_anchor,
-            P.FamilySpec, P.family_spec, S.lm_solve, S.chord_solve, S.spd_solve, S._jacobian_of, S._continue,
-            S._lerp_ctx, S._implicit, S._checks, S._valid, S._result, S._to_shaper, S.SolveResult, S.make_context,
-            C.Context, C.Decision, Shaper)
+    return (_solve_lanes, _ladder_lanes, _correct_lanes, _ladder_seeds, _lagrange_weights, P.PaddedProblem,
+            P.closed_anchor, P.FamilySpec, P.family_spec, S.lm_solve, S.chord_solve, S.spd_solve, S._jacobian_of,
+            S._continue, S._lerp_ctx, S._implicit, S._checks, S._valid, S._result, S._to_shaper, S.SolveResult,
+            S.make_context, C.Context, C.Decision, Shaper)
 
 
 @functools.lru_cache(maxsize=None)
@@ -598,21 +597,29 @@ def _ladder_seeds(Xl, Gl, okl, Sl, zl, zeta, iters):
     h = zl[1] - zl[0]
     j0 = jnp.clip(jnp.floor(zeta / h).astype(int) - 1, 0, jnp.maximum(K - 4, 0))
     idx = j0[:, None] + jnp.arange(4)[None, :]
-    nodes = zl[idx]
-    w = []
-    for a in range(4):
-        wa = jnp.ones_like(zeta)
-        for b in range(4):
-            if a != b:
-                wa = wa * (zeta - nodes[:, b]) / (nodes[:, a] - nodes[:, b])
-        w.append(wa)
-    w = jnp.stack(w[1:], axis=1)                                        # [n, 3]: the weights of nodes 1..3
+    w = jnp.stack(_lagrange_weights(zeta, zl[idx], 4)[1:], axis=1)  # [n, 3]: the weights of nodes 1..3
     X, G = Xl[idx], Gl[idx]
     X0 = X[:, 0] + jnp.einsum("na,nam->nm", w, X[:, 1:] - X[:, :1])
     G0 = G[:, 0] + jnp.einsum("na,namk->nmk", w, G[:, 1:] - G[:, :1])
     Kc = jnp.clip(K, 1, L - 1)
     z_stop = jnp.where(K < L, zl[Kc - 1] + jnp.clip(Sl[Kc], 0.0, 1.0) * (zl[Kc] - zl[Kc - 1]), jnp.inf)
     return X0, G0, jnp.where(zeta > z_stop, 0, iters)
+
+
+def _lagrange_weights(z, nodes, m):
+    """Lagrange weights at ``z`` through the first ``m`` (<= 4, may be traced) of four nodes ``nodes[..., a]``; the
+    weights of unused nodes are 0 (the ladder's predictor extrapolates through min(k, 4) known roots, the
+    corrector's seeds interpolate on four nodes)."""
+    w = []
+    for a in range(4):
+        wa = jnp.where(a < m, 1.0, 0.0)
+        for b in range(4):
+            if b != a:
+                use = (a < m) & (b < m)
+                wa = wa * jnp.where(use, (z - nodes[..., b]) / jnp.where(use, nodes[..., a] - nodes[..., b], 1.0),
+                                    1.0)
+        w.append(wa)
+    return w
 
 
 def _correct_lanes(spec, Xl, Gl, okl, Sl, zl, omega, zeta, vtol, iters):
@@ -680,15 +687,7 @@ def _ladder_lanes(spec, zl, v, xa, va, ita):
         # last root alone, then lines, parabolas, cubics), of the roots and -- for the chord (D110) -- of the
         # inverse Jacobians alike (linearly, the inverse's error set the rate: 3-4 iterations a node)
         xs, zs, gs, k, alive = carry  # newest first
-        m = jnp.clip(k, 1, 4)
-        w = []
-        for a in range(4):
-            wa = jnp.where(a < m, 1.0, 0.0)
-            for b in range(4):
-                if b != a:
-                    use = (a < m) & (b < m)
-                    wa = wa * jnp.where(use, (zz - zs[b]) / jnp.where(use, zs[a] - zs[b], 1.0), 1.0)
-            w.append(wa)
+        w = _lagrange_weights(zz, jnp.stack(zs), jnp.clip(k, 1, 4))
         guess = sum(wa * xa_ for wa, xa_ in zip(w, xs))
         g = sum(wa * ga for wa, ga in zip(w, gs))
         x0_, z0 = xs[0], zs[0]
