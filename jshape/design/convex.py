@@ -451,17 +451,21 @@ class KKTData:
     touch_end: Any    # [T] 0: u free or fixed; -1 / +1: the touch sits at the band end u = 1 -/+ h (width mode)
 
 
-@pytree_dataclass(meta=("B", "B_lo", "kmax", "nc", "problem"))
+@pytree_dataclass(meta=("kmax", "nc", "problem"))
 class KernelModel:
     """The rows of a convex problem as padded data, so that problems share compiled kernels.
 
-    Zero rows (pole ``zmu``, order ``zk``, in use ``zact``) and data curves
+    Zero rows (pole ``zmu``, order ``zk``, in use ``zact``), data curves
     (:class:`~jshape.design.constraints.LinearCurve`: ``cratio, cr0, cr1, cz0,
-    cz1, clevel, clo, chi``, in use ``cact``) are arrays, padded to bucketed
-    sizes; only the partial-sum bound ``B``, the highest derivative order
-    ``kmax`` and -- when the problem has :class:`~jshape.design.constraints.BoundCurve`
-    curves given as functions -- the problem itself are static.  Curve index c
-    counts the data curves first, then the function curves.
+    cz1, clevel, clo, chi``, in use ``cact``) and the partial-sum box ``[B_lo, B]``
+    are arrays, padded to bucketed sizes; only the highest derivative order
+    ``kmax`` (0, 4 or the order above 4), the slot count ``nc`` of data curves
+    and -- when the problem has :class:`~jshape.design.constraints.BoundCurve`
+    curves given as functions -- the problem itself are static (D114).  Curve
+    index c counts the data curves first, then the function curves; without
+    function curves ``nc`` is the padded slot count, so every count of data
+    curves in one bucket shares the program (the padded slots are scanned and
+    never touched).
     """
 
     zmu: Any
@@ -476,8 +480,8 @@ class KernelModel:
     clo: Any
     chi: Any
     cact: Any
-    B: float = 1.0
-    B_lo: float = -1.0
+    B: Any = 1.0
+    B_lo: Any = -1.0
     kmax: int = 0
     nc: int = 0
     problem: Any = None
@@ -488,7 +492,8 @@ class KernelModel:
 
     @property
     def n_data_curves(self):
-        """Data curves in use (the padded arrays may hold more slots)."""
+        """Data-curve slots the kernels evaluate: the curves in use when function curves follow them, else every
+        padded slot."""
         return self.nc
 
 
@@ -513,7 +518,7 @@ def kernel_model(problem, blocks):
     zmu = xp.concatenate(mus + [xp.zeros(Zb - nz, complex)]) if mus else xp.zeros(Zb, complex)
     zk = np.asarray(ks + [0] * (Zb - nz), dtype=np.int32)
     nc = len(data)
-    Cb = _bucket(max(nc, 1), (1, 2, 4, 8, 16))
+    Cb = _bucket(max(nc, 1), (2, 4, 8, 16))  # at least 2: a one-band problem runs the two-band program (D114)
 
     def col(name):
         vals = [xp.asarray(getattr(c, name), dtype=float) for c in data]
@@ -521,10 +526,14 @@ def kernel_model(problem, blocks):
 
     has_fn = len(data) < len(curves)
     kmax = max(ks, default=0)
+    lo, hi = _partial_sum_box(rule)
+    # static only what changes the program's shape: derivative orders bucketed (any order <= 4 shares the powers
+    # up to 4), the data-curve count only when function curves follow them (their index is nd + j); the
+    # partial-sum box is data (D114)
     return KernelModel(zmu, zk, np.arange(Zb) < nz, *(col(f) for f in _CURVE_FIELDS), np.arange(Cb) < nc,
-                       float(rule[1]),
-                       *_partial_sum_box(rule)[:1],
-                       int(max(kmax, 1) if kmax <= 4 else kmax) if kmax else 0, nc, problem if has_fn else None)
+                       np.asarray(hi, float), np.asarray(lo, float),
+                       (4 if kmax <= 4 else int(kmax)) if kmax else 0, nc if has_fn else Cb,
+                       problem if has_fn else None)
 
 
 def _partial_sum_box(rule):
@@ -757,10 +766,28 @@ def _kernel_sources():
 #: instead of 2.97 s at the default level and solved the tutorial's two-mode problem as fast, but a degenerate face
 #: runs its LM loop to the 400-iteration limit, and there level 0 costs 0.14 s a run against 0.037 s at level 1
 #: (compiled in 1.54 s in D108; 1.93-2.31 s against level 0's 1.27-1.36 s when re-measured, D109).
-_kkt_newton = _exported.ShapeKeyed("kkt_newton", _kkt_newton_fn, _kernel_sources, static_argnames=("max_iter",),
-                                   compiler_options=_xla.LEVEL_ONE)
-_scan_curves = _exported.ShapeKeyed("scan_curves", _scan_curves_fn, _kernel_sources)
-_reduced_cost = _exported.ShapeKeyed("reduced_cost", _reduced_cost_fn, _kernel_sources)
+_kkt_newton_kernel = _exported.ShapeKeyed("kkt_newton", _kkt_newton_fn, _kernel_sources,
+                                          static_argnames=("max_iter",), compiler_options=_xla.LEVEL_ONE)
+_scan_curves_kernel = _exported.ShapeKeyed("scan_curves", _scan_curves_fn, _kernel_sources)
+_reduced_cost_kernel = _exported.ShapeKeyed("reduced_cost", _reduced_cost_fn, _kernel_sources)
+
+
+def _kernel_context(km, ctx):
+    """The context the convex kernels are given: ``ctx`` only when function curves are rebuilt from it; else None
+    (every zero and data curve is already in ``km``), so problems of any number of modes share a program (D114)."""
+    return ctx if km.problem is not None else None
+
+
+def _kkt_newton(km, y0, data, ctx):
+    return _kkt_newton_kernel(km, y0, data, _kernel_context(km, ctx))
+
+
+def _scan_curves(km, a, s, act, last, ctx, grid):
+    return _scan_curves_kernel(km, a, s, act, last, _kernel_context(km, ctx), grid)
+
+
+def _reduced_cost(km, y, data, ctx, tgrid):
+    return _reduced_cost_kernel(km, y, data, _kernel_context(km, ctx), tgrid)
 
 
 # ============================================================================ the host active-set loop
