@@ -323,3 +323,51 @@ def test_reslot_lays_a_kkt_vector_out_as_pack_does_at_larger_slots():
     for part, want in zip(X._split(got, 32, 16, Z)[4:], X._split(y, 4, 4, Z)[4:]):
         np.testing.assert_array_equal(part[:len(want)], want)
         assert not part[len(want):].any()
+
+
+def test_problems_that_differ_only_in_data_share_the_convex_kernels():
+    """D114: the convex kernels' programs are keyed on shapes, not on a problem's data -- one band at one mode and
+    two bands at two modes, the positive rule and partial sums of another bound, derivative orders 1 and 2 run one
+    KKT Newton program -- while each problem's own data still reaches it: the partial-sum rows are the cumulative
+    sums minus each problem's own box (NumPy), the zero rows its own derivative order (NumPy's sum of
+    A_j (t_j / D)^k exp(mu (t_j - D)))."""
+    from jshape.design import convex as X
+
+    def model(cons, zeta, ratio):
+        problem = Problem(None, (C.UnitSum(),) + cons)
+        ctx = C.Context(zeta=np.asarray(zeta, float), ratio=np.asarray(ratio, float), vtol=np.asarray(0.05))
+        blocks, why = X.convex_blocks(problem, ctx)
+        assert blocks is not None, why
+        return X.kernel_model(problem, blocks), ctx
+
+    times, amps = np.array([0.0, 0.4, 0.8, 1.1]), np.array([0.3, -0.2, 0.6, 0.3])
+    ps = [(0, 1.0), (1, -1.0), (2, 1.0)]
+    cases = {
+        "one band, positive": ((C.Positive(), C.Band(0.9, 1.1)), [0.05], [1.0], (-1.0, 1.0)),
+        "two bands, two modes": ((C.Positive(), C.Band(0.9, 1.1), C.Band(0.95, 1.05, mode=1)), [0.05, 0.02],
+                                 [1.0, 3.2], (-1.0, 1.0)),
+        "partial sums of 1.5": ((C.PartialSum(1.5), C.Band(0.9, 1.1)), [0.05], [1.0], (-1.5, 1.5)),
+        "unity hull": ((C.UnityMagnitude(), C.Ordered(), C.Band(0.9, 1.1)), [0.05], [1.0], (0.0, 1.0)),
+    }
+    keys = {}
+    for name, (cons, zeta, ratio, (lo, hi)) in cases.items():
+        km, ctx = model(cons, zeta, ratio)
+        data, y = X._pack(times, amps, [(0, True, 1.0)], ps, 4, 4, km.n_zero)
+        keys[name] = X._kkt_newton_kernel.key((km, y, data, X._kernel_context(km, ctx)), {})[2]
+        rows = np.asarray(X._parts(km, ctx, y[:4], y[4:8], y[8:12], data)[4])
+        want = np.cumsum(amps) - np.array([hi, lo, hi, hi])
+        np.testing.assert_allclose(rows[:3], want[:3], rtol=0, atol=1e-15)
+    assert len(set(keys.values())) == 1, keys
+
+    for orders in ((0, 1), (0, 2)):
+        cons = (C.Positive(),) + tuple(C.ZeroVibration(k) for k in orders)
+        km, ctx = model(cons, [0.05], [1.0])
+        data, y = X._pack(times, amps, [], [], 4, 4, km.n_zero)
+        keys[orders] = X._kkt_newton_kernel.key((km, y, data, X._kernel_context(km, ctx)), {})[2]
+        zr = np.asarray(X._parts(km, ctx, y[:4], y[4:8], y[8:12], data)[1])
+        mu = complex(np.asarray(km.zmu)[0])
+        D = times[-1]
+        for i, k in enumerate(orders):
+            q = np.sum(amps * (times / D) ** k * np.exp(mu * (times - D)))
+            np.testing.assert_allclose([zr[i], zr[km.n_zero + i]], [q.real, q.imag], rtol=0, atol=1e-14)
+    assert keys[(0, 1)] == keys[(0, 2)]
