@@ -362,6 +362,25 @@ def test_levenberg_marquardt_step_solves_spd_systems_like_numpy():
     assert not np.all(np.isfinite(x))
 
 
+def test_levenberg_marquardt_idle_stop_ends_a_run_at_its_residual_floor():
+    """D115: a system whose last residual can only creep towards a floor (5e-12 (1 + 1 / (1 + y^2)), above
+    ``tol_stall``) keeps LM accepting tiny steps: without ``idle`` it runs to ``max_iter``; with
+    ``idle=(10, 1e-11)`` it stops within two windows, with the other unknowns at NumPy's cube roots to round-off
+    and the residual at the floor either way."""
+    import jax.numpy as jnp
+
+    c = np.array([1.0, -2.0, 0.5])
+    F = lambda z: jnp.concatenate([z[:3] ** 3 - c, 5e-12 * (1 + 1 / (1 + z[3] ** 2))[None]])  # noqa: E731
+    x0 = jnp.array([2.0, -1.0, 1.0, 0.5])
+    runs = {idle: jax.jit(lambda x: S.lm_solve(F, x, 400, tol=1e-15, tol_stall=1e-13, idle=idle))(x0)
+            for idle in (None, (10, 1e-11))}
+    for idle, (x, res, it) in runs.items():
+        np.testing.assert_allclose(np.asarray(x)[:3], np.cbrt(c), rtol=0, atol=4e-16)
+        assert 5e-12 <= float(res) <= 5.01e-12
+    assert int(runs[None][2]) == 400
+    assert int(runs[(10, 1e-11)][2]) <= 20
+
+
 def test_chord_solve_converges_at_its_inverse_rate_and_reports_why_it_stopped():
     """D110: chord iterations x <- x - G F(x) on a smooth nonlinear system, against SciPy's fsolve root: with G the
     exact inverse Jacobian at the root (NumPy's inv of the analytic Jacobian) they reach the root to round-off and

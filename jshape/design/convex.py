@@ -708,11 +708,21 @@ def _least_squares(A, b):
 
 
 def _kkt_newton_fn(km, y0, data, ctx, max_iter=400):
-    """Levenberg-Marquardt on the KKT system from ``y0`` (multipliers re-initialised by least squares)."""
+    """Levenberg-Marquardt on the KKT system from ``y0`` (multipliers re-initialised by least squares).
+
+    Two early stops (D115; literals here, so that a change makes the exports stale): a plain solve (no proximal
+    term) gets at most 150 iterations -- on a face with an isolated solution it reached 1e-9 within 67 in every
+    measured solve, and one that has not by then sits on a degenerate face, where LM creeps to ``max_iter``
+    (max|F| ~1e-3 after 400) before the proximal ladder takes over; and a run at max|F| <= 1e-11 that has not
+    halved it in 10 iterations stops (its round-off floor, 1e-13 to 5e-13 measured, sits above ``tol_stall``
+    for larger systems, and LM's tiny accepted steps there ran on to ``max_iter``).
+    """
     from .solver import lm_solve
 
     y0 = _initial_multipliers(km, y0, data, ctx)
-    y, res, it = lm_solve(lambda y: _kkt_residual(km, y, data, ctx), y0, max_iter, tol=1e-15, tol_stall=1e-13)
+    limit = jnp.where(data.prox > 0.0, max_iter, min(max_iter, 150))
+    y, res, it = lm_solve(lambda y: _kkt_residual(km, y, data, ctx), y0, limit, tol=1e-15, tol_stall=1e-13,
+                          idle=(10, 1e-11))
     return y, res, it
 
 
@@ -812,6 +822,9 @@ class ConvexOutcome:
     touches: tuple = ()
 
 
+_IMPULSE_SLOTS = (8, 12, 16, 24, 32, 48, 64)
+
+
 def _bucket(n, sizes=(4, 8, 12, 16, 24, 32, 48, 64)):
     for s in sizes:
         if n <= s:
@@ -823,7 +836,7 @@ def polish_slots(n_impulses, n_touches):
     """The KKT slot sizes (impulses, touches) :func:`polish` solves an active set at.  The traced paths' hosts
     solve at the same sizes -- the Newton program the concrete search has just run, or a shipped export -- and
     :func:`reslot` the solution into their own fixed slots (D87)."""
-    return _bucket(n_impulses), _bucket(max(n_touches, 1))
+    return _bucket(n_impulses, _IMPULSE_SLOTS), _bucket(max(n_touches, 1))
 
 
 def _find_touches(km, ctx, times, amps, curves, rel=0.03, grid=4001, ends=False):
@@ -831,7 +844,7 @@ def _find_touches(km, ctx, times, amps, curves, rel=0.03, grid=4001, ends=False)
 
     Touches are (curve, free, u); with ``ends`` (width mode) the curve ends carry a fourth entry -1 / +1
     (they move with the band half-width)."""
-    N = _bucket(len(times))
+    N = _bucket(len(times), _IMPULSE_SLOTS)
     a = np.zeros(N)
     s = np.zeros(N)
     a[: len(amps)], s[: len(times)] = amps, times

@@ -309,7 +309,7 @@ def spd_solve(A, b):
     return jax.lax.fori_loop(0, n, backward, jnp.zeros_like(b))
 
 
-def lm_solve(F, x0, max_iter=60, tol=_NEWTON_TOL, tol_stall=1e-12, jac=None, r0=None):
+def lm_solve(F, x0, max_iter=60, tol=_NEWTON_TOL, tol_stall=1e-12, jac=None, r0=None, idle=None):
     """Levenberg-Marquardt on F(x) = 0 from x0 in ``lax.while_loop``; returns (x, max|F|, iterations).
 
     ``jac(x)``: the Jacobian of F, when written out (the padded family problem's, D66); default
@@ -321,7 +321,10 @@ def lm_solve(F, x0, max_iter=60, tol=_NEWTON_TOL, tol_stall=1e-12, jac=None, r0=
     divided by 10 on success and raised to max(10 mu, 1e-6) on a rejected step.  Stops at max|F| <= ``tol`` (machine-level
     polish), at the first rejected step once max|F| <= ``tol_stall`` (no more
     progress possible in float64), after ``max_iter`` iterations, or when mu
-    exceeds 1e12 (stuck).
+    exceeds 1e12 (stuck).  ``idle=(window, level)`` (optional) also stops a run that has reached
+    max|F| <= ``level`` and has not halved it over the last ``window`` iterations (checked every ``window``): a
+    residual at its round-off floor just above ``tol_stall`` (which grows with the system's scale) would
+    otherwise take tiny accepted steps to ``max_iter`` (D115).
     """
     x0 = jnp.asarray(x0, dtype=float)
     r0 = F(x0) if r0 is None else r0
@@ -333,11 +336,11 @@ def lm_solve(F, x0, max_iter=60, tol=_NEWTON_TOL, tol_stall=1e-12, jac=None, r0=
         return jnp.max(jnp.abs(r), initial=0.0)
 
     def cond(s):
-        x, r, mu, it, stalled = s
+        x, r, mu, it, stalled = s[:5]
         return (amax(r) > tol) & (it < max_iter) & (mu < 1e12) & ~stalled & jnp.all(jnp.isfinite(x))
 
     def body(s):
-        x, r, mu, it, _ = s
+        x, r, mu, it = s[:4]
         J = jac(x) if jac is not None else jax.jacfwd(F)(x)
         H = J.T @ J
         g = J.T @ r
@@ -352,9 +355,18 @@ def lm_solve(F, x0, max_iter=60, tol=_NEWTON_TOL, tol_stall=1e-12, jac=None, r0=
         x = jnp.where(ok, xn, x)
         r = jnp.where(ok, rn, r)
         mu = jnp.where(ok, jnp.maximum(mu / 10.0, 1e-20), jnp.maximum(mu * 10.0, 1e-6))
-        return x, r, mu, it + 1, stalled
+        if idle is None:
+            return x, r, mu, it + 1, stalled
+        window, level = idle
+        check = (it + 1) % window == 0
+        now = amax(r)
+        stalled = stalled | (check & (now <= level) & (now > 0.5 * s[5]))
+        return x, r, mu, it + 1, stalled, jnp.where(check, now, s[5])
 
-    x, r, mu, it, _ = jax.lax.while_loop(cond, body, (x0, r0, jnp.asarray(1e-8), jnp.asarray(0), jnp.asarray(False)))
+    start = (x0, r0, jnp.asarray(1e-8), jnp.asarray(0), jnp.asarray(False))
+    if idle is not None:
+        start = start + (amax(r0),)
+    x, r, mu, it = jax.lax.while_loop(cond, body, start)[:4]
     return x, jnp.max(jnp.abs(r), initial=0.0), it
 
 
