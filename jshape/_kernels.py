@@ -246,20 +246,10 @@ def refine_crossing(V, vtol, inside, outside, bisections=_BISECTIONS, newton=Tru
     return r0 - step
 
 
-def edges(x, omega, zeta, vtol, spec):
-    """(r_lo, r_hi, model_ok): the contiguous band around r = 1 where V <= vtol.
-
-    Both edges are 1 when V(1) > vtol (``model_ok`` False); an edge equal to a
-    window bound means the window cut the band there.
-    """
-    V = vibration_curve(x, omega, zeta)
-    r = spec.grid()
-    n_grid = spec.n_grid
-    thresh = vtol * (1.0 + spec.hump_tol)
-    vg = jax.lax.stop_gradient(jax.vmap(V)(r))
-    ok = vg <= thresh
-    ok_model = jax.lax.stop_gradient(V(jnp.asarray(1.0))) <= thresh
-    # right edge: first grid point r >= 1 that is not ok; left edge: last grid point r < 1 that is not ok
+def _edge_brackets(ok, r):
+    """The brackets of the two band edges around r = 1 on the scan's ``ok`` mask: (bad_l, bad_r, inside [2],
+    outside [2]) -- right edge: the first grid point r >= 1 that is not ok; left edge: the last r < 1 that is not."""
+    n_grid = r.shape[0]
     bad_r = (~ok) & (r >= 1.0)
     j = jnp.argmax(bad_r)
     prev = r[jnp.maximum(j - 1, 0)]
@@ -268,12 +258,53 @@ def edges(x, omega, zeta, vtol, spec):
     nxt = r[jnp.minimum(k + 1, n_grid - 1)]
     inside = jnp.stack([jnp.where(nxt <= 1.0, nxt, 1.0), jnp.where(prev >= 1.0, prev, 1.0)])
     outside = jnp.stack([r[k], r[j]])
-    # one vmapped refinement for both edges (one copy of the kernel to compile)
-    roots = jax.vmap(lambda i, o: refine_crossing(V, vtol, i, o, spec.bisections))(inside, outside)
-    lo = jnp.where(jnp.any(bad_l), roots[0], spec.window[0])
-    hi = jnp.where(jnp.any(bad_r), roots[1], spec.window[1])
-    lo = jnp.where(ok_model, lo, 1.0)
-    hi = jnp.where(ok_model, hi, 1.0)
+    return bad_l, bad_r, inside, outside
+
+
+def _edges_from(roots, bad_l, bad_r, ok_model, window):
+    """(lo, hi) from the two refined edge crossings (window bounds where no grid point is bad; 1 without a model)."""
+    lo = jnp.where(jnp.any(bad_l), roots[0], window[0])
+    hi = jnp.where(jnp.any(bad_r), roots[1], window[1])
+    return jnp.where(ok_model, lo, 1.0), jnp.where(ok_model, hi, 1.0)
+
+
+def _crossing_brackets(ok, r, max_crossings):
+    """Every change of the scan's ``ok`` mask (at most ``max_crossings``): (valid, a, b, ok_a, inside, outside)."""
+    change = ok[:-1] != ok[1:]
+    (idx,) = jnp.nonzero(change, size=max_crossings, fill_value=0)
+    valid = jnp.arange(max_crossings) < jnp.sum(change)
+    a, b = r[idx], r[idx + 1]
+    ok_a = ok[idx]
+    return valid, a, b, ok_a, jnp.where(ok_a, a, b), jnp.where(ok_a, b, a)
+
+
+def _total_from(ok, r, valid, a, b, ok_a, roots):
+    """The total measure: whole grid steps inside the band plus the refined part of every crossing's step."""
+    both = ok[:-1] & ok[1:]
+    full = jnp.sum(jnp.where(both, r[1:] - r[:-1], 0.0))
+    part = jnp.where(ok_a, roots - a, b - roots)
+    return full + jnp.sum(jnp.where(valid, part, 0.0))
+
+
+def _refine_all(V, vtol, inside, outside, spec):
+    # one vmapped refinement for every bracket (one copy of the kernel to compile)
+    return jax.vmap(lambda i, o: refine_crossing(V, vtol, i, o, spec.bisections))(inside, outside)
+
+
+def edges(x, omega, zeta, vtol, spec):
+    """(r_lo, r_hi, model_ok): the contiguous band around r = 1 where V <= vtol.
+
+    Both edges are 1 when V(1) > vtol (``model_ok`` False); an edge equal to a
+    window bound means the window cut the band there.
+    """
+    V = vibration_curve(x, omega, zeta)
+    r = spec.grid()
+    thresh = vtol * (1.0 + spec.hump_tol)
+    vg = jax.lax.stop_gradient(jax.vmap(V)(r))
+    ok = vg <= thresh
+    ok_model = jax.lax.stop_gradient(V(jnp.asarray(1.0))) <= thresh
+    bad_l, bad_r, inside, outside = _edge_brackets(ok, r)
+    lo, hi = _edges_from(_refine_all(V, vtol, inside, outside, spec), bad_l, bad_r, ok_model, spec.window)
     return lo, hi, ok_model
 
 
@@ -284,18 +315,8 @@ def total_measure(x, omega, zeta, vtol, spec):
     thresh = vtol * (1.0 + spec.hump_tol)
     vg = jax.lax.stop_gradient(jax.vmap(V)(r))
     ok = vg <= thresh
-    both = ok[:-1] & ok[1:]
-    full = jnp.sum(jnp.where(both, r[1:] - r[:-1], 0.0))
-    change = ok[:-1] != ok[1:]
-    (idx,) = jnp.nonzero(change, size=spec.max_crossings, fill_value=0)
-    valid = jnp.arange(spec.max_crossings) < jnp.sum(change)
-    a, b = r[idx], r[idx + 1]
-    ok_a = ok[idx]
-    inside = jnp.where(ok_a, a, b)
-    outside = jnp.where(ok_a, b, a)
-    roots = jax.vmap(lambda i, o: refine_crossing(V, vtol, i, o, spec.bisections))(inside, outside)
-    part = jnp.where(ok_a, roots - a, b - roots)
-    return full + jnp.sum(jnp.where(valid, part, 0.0))
+    valid, a, b, ok_a, inside, outside = _crossing_brackets(ok, r, spec.max_crossings)
+    return _total_from(ok, r, valid, a, b, ok_a, _refine_all(V, vtol, inside, outside, spec))
 
 
 def width(kind, lo, hi):
@@ -327,12 +348,25 @@ def insensitivity(x, omega, zeta, vtol, spec):
 def all_kinds_value(x, omega, zeta, vtol, spec):
     """Every kind from one scan: dict kind -> value, plus ``lo``, ``hi``, ``model_ok`` and ``probe`` (V at r = 1
     and at the window's two ends, for :class:`~jshape.insensitivity.BandInfo`: in the same program, so a concrete
-    call compiles nothing else; D68) (``spec.kind`` ignored)."""
-    lo, hi, ok = edges(x, omega, zeta, vtol, spec)
+    call compiles nothing else; D68) (``spec.kind`` ignored).
+
+    The rules of :func:`edges` and :func:`total_measure`, from one grid scan and one vmapped refinement of the two
+    edges' and every crossing's brackets together: one copy of V's bisection and Newton step to compile instead
+    of two (D116: 25-50 % less XLA compile time, the same values).
+    """
     V = vibration_curve(x, omega, zeta)
+    r = spec.grid()
+    thresh = vtol * (1.0 + spec.hump_tol)
+    ok = jax.lax.stop_gradient(jax.vmap(V)(r)) <= thresh
     probe = jax.lax.stop_gradient(jax.vmap(V)(jnp.asarray([1.0, spec.window[0], spec.window[1]])))
+    ok_model = probe[0] <= thresh
+    bad_l, bad_r, e_in, e_out = _edge_brackets(ok, r)
+    valid, a, b, ok_a, c_in, c_out = _crossing_brackets(ok, r, spec.max_crossings)
+    roots = _refine_all(V, vtol, jnp.concatenate([e_in, c_in]), jnp.concatenate([e_out, c_out]), spec)
+    lo, hi = _edges_from(roots[:2], bad_l, bad_r, ok_model, spec.window)
     return {"contiguous": hi - lo, "symmetric": width("symmetric", lo, hi),
-            "total": total_measure(x, omega, zeta, vtol, spec), "lo": lo, "hi": hi, "model_ok": ok, "probe": probe}
+            "total": _total_from(ok, r, valid, a, b, ok_a, roots[2:]), "lo": lo, "hi": hi, "model_ok": ok_model,
+            "probe": probe}
 
 
 def _all_kinds_sources():
