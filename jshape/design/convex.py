@@ -707,21 +707,16 @@ def _least_squares(A, b):
     return lam + spd_solve(H, A.T @ (b - A @ lam))
 
 
-def _kkt_newton_fn(km, y0, data, ctx, max_iter=400):
-    """Levenberg-Marquardt on the KKT system from ``y0`` (multipliers re-initialised by least squares).
-
-    Two early stops (D115; literals here, so that a change makes the exports stale): a plain solve (no proximal
-    term) gets at most 150 iterations -- on a face with an isolated solution it reached 1e-9 within 67 in every
-    measured solve, and one that has not by then sits on a degenerate face, where LM creeps to ``max_iter``
-    (max|F| ~1e-3 after 400) before the proximal ladder takes over; and a run at max|F| <= 1e-11 that has not
-    halved it in 10 iterations stops (its round-off floor, 1e-13 to 5e-13 measured, sits above ``tol_stall``
-    for larger systems, and LM's tiny accepted steps there ran on to ``max_iter``).
+def _kkt_newton_fn(km, y0, data, ctx, max_iter):
+    """Levenberg-Marquardt on the KKT system from ``y0`` (multipliers re-initialised by least squares), at most
+    ``max_iter`` (traced) iterations; a run at max|F| <= 1e-11 that has not halved it in 10 iterations stops
+    (D115: its round-off floor, 1e-13 to 5e-13 measured, sits above ``tol_stall`` for larger systems, and LM's
+    tiny accepted steps there ran on to the iteration limit; a literal here, so a change makes the exports stale).
     """
     from .solver import lm_solve
 
     y0 = _initial_multipliers(km, y0, data, ctx)
-    limit = jnp.where(data.prox > 0.0, max_iter, min(max_iter, 150))
-    y, res, it = lm_solve(lambda y: _kkt_residual(km, y, data, ctx), y0, limit, tol=1e-15, tol_stall=1e-13,
+    y, res, it = lm_solve(lambda y: _kkt_residual(km, y, data, ctx), y0, max_iter, tol=1e-15, tol_stall=1e-13,
                           idle=(10, 1e-11))
     return y, res, it
 
@@ -777,7 +772,7 @@ def _kernel_sources():
 #: runs its LM loop to the 400-iteration limit, and there level 0 costs 0.14 s a run against 0.037 s at level 1
 #: (compiled in 1.54 s in D108; 1.93-2.31 s against level 0's 1.27-1.36 s when re-measured, D109).
 _kkt_newton_kernel = _exported.ShapeKeyed("kkt_newton", _kkt_newton_fn, _kernel_sources,
-                                          static_argnames=("max_iter",), compiler_options=_xla.LEVEL_ONE)
+                                          compiler_options=_xla.LEVEL_ONE)
 _scan_curves_kernel = _exported.ShapeKeyed("scan_curves", _scan_curves_fn, _kernel_sources)
 _reduced_cost_kernel = _exported.ShapeKeyed("reduced_cost", _reduced_cost_fn, _kernel_sources)
 
@@ -788,8 +783,18 @@ def _kernel_context(km, ctx):
     return ctx if km.problem is not None else None
 
 
-def _kkt_newton(km, y0, data, ctx):
-    return _kkt_newton_kernel(km, y0, data, _kernel_context(km, ctx))
+#: Iteration limits of the KKT Newton (D115).  From a start that is not a neighbouring solution -- the plain solve
+#: and the proximal ladder's first rung, both from the LP's point, and the traced paths' re-solves from a converged
+#: one -- every converged solve measured reached 1e-9 within 67 iterations (178 solves: the README, the exported
+#: workloads and the convex, front, LP, fuzz and solver tests); one that has not by 150 is on a degenerate face
+#: where LM creeps (max|F| ~1e-3 plain, ~1e-6 at prox 1, after 400).  The ladder's later rungs, warm-started from
+#: the previous rung's root, keep 400: they were measured creeping for 270 iterations and then converging.
+_FRESH_MAX_ITER = 150
+_WARM_MAX_ITER = 400
+
+
+def _kkt_newton(km, y0, data, ctx, max_iter=_FRESH_MAX_ITER):
+    return _kkt_newton_kernel(km, y0, data, _kernel_context(km, ctx), np.asarray(max_iter, np.int64))
 
 
 def _scan_curves(km, a, s, act, last, ctx, grid):
@@ -963,7 +968,7 @@ def _solve_active(km, ctx, times, amps, touches, ps, N, T, Z, width=None):
     start = y0
     for prox in _PROX_LADDER:
         data_p, _ = _pack(times, amps, touches, ps, N, T, Z, prox, width=width)
-        yp, rp, it = _kkt_newton(km, start, data_p, ctx)
+        yp, rp, it = _kkt_newton(km, start, data_p, ctx, _FRESH_MAX_ITER if start is y0 else _WARM_MAX_ITER)
         yp, rp = np.asarray(yp), float(rp)
         its += int(it)
         if not (np.isfinite(rp) and rp <= _KKT_TOL):
