@@ -769,8 +769,8 @@ def _kernel_sources():
 #: experiments/export_kernels.py), so a fresh process skips their tracing (~2-8 s for the KKT Newton).
 #: The KKT Newton at backend optimisation level 1 (and the legacy emitters, D76).  Level 0 compiled it in 1.37 s
 #: instead of 2.97 s at the default level and solved the tutorial's two-mode problem as fast, but a degenerate face
-#: runs its LM loop to the 400-iteration limit, and there level 0 costs 0.14 s a run against 0.037 s at level 1
-#: (compiled in 1.54 s in D108; 1.93-2.31 s against level 0's 1.27-1.36 s when re-measured, D109).
+#: ran its LM loop to the 400-iteration limit (150 since D115), and there level 0 cost 0.14 s a run against 0.037 s
+#: at level 1 (compiled in 1.54 s in D108; 1.93-2.31 s against level 0's 1.27-1.36 s when re-measured, D109).
 _kkt_newton_kernel = _exported.ShapeKeyed("kkt_newton", _kkt_newton_fn, _kernel_sources,
                                           compiler_options=_xla.LEVEL_ONE)
 _scan_curves_kernel = _exported.ShapeKeyed("scan_curves", _scan_curves_fn, _kernel_sources)
@@ -827,6 +827,8 @@ class ConvexOutcome:
     touches: tuple = ()
 
 
+#: Impulse slot sizes of the KKT programs: from 8, so that active sets of up to 8 impulses share one program (D115;
+#: a 4-slot bucket cost a compile of its own, and 8 slots no longer pay for degenerate faces' iterations).
 _IMPULSE_SLOTS = (8, 12, 16, 24, 32, 48, 64)
 
 
