@@ -246,7 +246,7 @@ def refine_crossing(V, vtol, inside, outside, bisections=_BISECTIONS, newton=Tru
     return r0 - step
 
 
-def _edge_brackets(ok, r):
+def edge_brackets(ok, r):
     """The brackets of the two band edges around r = 1 on the scan's ``ok`` mask: (bad_l, bad_r, inside [2],
     outside [2]) -- right edge: the first grid point r >= 1 that is not ok; left edge: the last r < 1 that is not."""
     n_grid = r.shape[0]
@@ -261,14 +261,14 @@ def _edge_brackets(ok, r):
     return bad_l, bad_r, inside, outside
 
 
-def _edges_from(roots, bad_l, bad_r, ok_model, window):
+def edges_from(roots, bad_l, bad_r, ok_model, window):
     """(lo, hi) from the two refined edge crossings (window bounds where no grid point is bad; 1 without a model)."""
     lo = jnp.where(jnp.any(bad_l), roots[0], window[0])
     hi = jnp.where(jnp.any(bad_r), roots[1], window[1])
     return jnp.where(ok_model, lo, 1.0), jnp.where(ok_model, hi, 1.0)
 
 
-def _crossing_brackets(ok, r, max_crossings):
+def crossing_brackets(ok, r, max_crossings):
     """Every change of the scan's ``ok`` mask (at most ``max_crossings``): (valid, a, b, ok_a, inside, outside)."""
     change = ok[:-1] != ok[1:]
     (idx,) = jnp.nonzero(change, size=max_crossings, fill_value=0)
@@ -278,7 +278,7 @@ def _crossing_brackets(ok, r, max_crossings):
     return valid, a, b, ok_a, jnp.where(ok_a, a, b), jnp.where(ok_a, b, a)
 
 
-def _total_from(ok, r, valid, a, b, ok_a, roots):
+def total_from(ok, r, valid, a, b, ok_a, roots):
     """The total measure: whole grid steps inside the band plus the refined part of every crossing's step."""
     both = ok[:-1] & ok[1:]
     full = jnp.sum(jnp.where(both, r[1:] - r[:-1], 0.0))
@@ -286,7 +286,7 @@ def _total_from(ok, r, valid, a, b, ok_a, roots):
     return full + jnp.sum(jnp.where(valid, part, 0.0))
 
 
-def _refine_all(V, vtol, inside, outside, spec):
+def refine_all(V, vtol, inside, outside, spec):
     # one vmapped refinement for every bracket (one copy of the kernel to compile)
     return jax.vmap(lambda i, o: refine_crossing(V, vtol, i, o, spec.bisections))(inside, outside)
 
@@ -303,8 +303,8 @@ def edges(x, omega, zeta, vtol, spec):
     vg = jax.lax.stop_gradient(jax.vmap(V)(r))
     ok = vg <= thresh
     ok_model = jax.lax.stop_gradient(V(jnp.asarray(1.0))) <= thresh
-    bad_l, bad_r, inside, outside = _edge_brackets(ok, r)
-    lo, hi = _edges_from(_refine_all(V, vtol, inside, outside, spec), bad_l, bad_r, ok_model, spec.window)
+    bad_l, bad_r, inside, outside = edge_brackets(ok, r)
+    lo, hi = edges_from(refine_all(V, vtol, inside, outside, spec), bad_l, bad_r, ok_model, spec.window)
     return lo, hi, ok_model
 
 
@@ -315,8 +315,8 @@ def total_measure(x, omega, zeta, vtol, spec):
     thresh = vtol * (1.0 + spec.hump_tol)
     vg = jax.lax.stop_gradient(jax.vmap(V)(r))
     ok = vg <= thresh
-    valid, a, b, ok_a, inside, outside = _crossing_brackets(ok, r, spec.max_crossings)
-    return _total_from(ok, r, valid, a, b, ok_a, _refine_all(V, vtol, inside, outside, spec))
+    valid, a, b, ok_a, inside, outside = crossing_brackets(ok, r, spec.max_crossings)
+    return total_from(ok, r, valid, a, b, ok_a, refine_all(V, vtol, inside, outside, spec))
 
 
 def width(kind, lo, hi):
@@ -360,12 +360,12 @@ def all_kinds_value(x, omega, zeta, vtol, spec):
     ok = jax.lax.stop_gradient(jax.vmap(V)(r)) <= thresh
     probe = jax.lax.stop_gradient(jax.vmap(V)(jnp.asarray([1.0, spec.window[0], spec.window[1]])))
     ok_model = probe[0] <= thresh
-    bad_l, bad_r, e_in, e_out = _edge_brackets(ok, r)
-    valid, a, b, ok_a, c_in, c_out = _crossing_brackets(ok, r, spec.max_crossings)
-    roots = _refine_all(V, vtol, jnp.concatenate([e_in, c_in]), jnp.concatenate([e_out, c_out]), spec)
-    lo, hi = _edges_from(roots[:2], bad_l, bad_r, ok_model, spec.window)
+    bad_l, bad_r, e_in, e_out = edge_brackets(ok, r)
+    valid, a, b, ok_a, c_in, c_out = crossing_brackets(ok, r, spec.max_crossings)
+    roots = refine_all(V, vtol, jnp.concatenate([e_in, c_in]), jnp.concatenate([e_out, c_out]), spec)
+    lo, hi = edges_from(roots[:2], bad_l, bad_r, ok_model, spec.window)
     return {"contiguous": hi - lo, "symmetric": width("symmetric", lo, hi),
-            "total": _total_from(ok, r, valid, a, b, ok_a, roots[2:]), "lo": lo, "hi": hi, "model_ok": ok_model,
+            "total": total_from(ok, r, valid, a, b, ok_a, roots[2:]), "lo": lo, "hi": hi, "model_ok": ok_model,
             "probe": probe}
 
 

@@ -415,30 +415,13 @@ def _one_scan(Vc, vtol, window, n_grid):
         return Vc(jnp.reshape(x, (1,)))[0]
 
     ok_model = jax.lax.stop_gradient(V1(jnp.asarray(1.0))) <= thresh
-    bad_r = (~ok) & (r >= 1.0)
-    j = jnp.argmax(bad_r)
-    prev = r[jnp.maximum(j - 1, 0)]
-    bad_l = (~ok) & (r < 1.0)
-    k = n_grid - 1 - jnp.argmax(bad_l[::-1])
-    nxt = r[jnp.minimum(k + 1, n_grid - 1)]
-    change = ok[:-1] != ok[1:]
-    (idx,) = jnp.nonzero(change, size=_MAX_CROSSINGS, fill_value=0)
-    valid = jnp.arange(_MAX_CROSSINGS) < jnp.sum(change)
-    a, b = r[idx], r[idx + 1]
-    ok_a = ok[idx]
-    inside = jnp.concatenate([jnp.stack([jnp.where(nxt <= 1.0, nxt, 1.0), jnp.where(prev >= 1.0, prev, 1.0)]),
-                              jnp.where(ok_a, a, b)])
-    outside = jnp.concatenate([jnp.stack([r[k], r[j]]), jnp.where(ok_a, b, a)])
+    bad_l, bad_r, e_in, e_out = K.edge_brackets(ok, r)
+    valid, a, b, ok_a, c_in, c_out = K.crossing_brackets(ok, r, _MAX_CROSSINGS)
     nb = K.grid_bisections(window, n_grid)
-    roots = jax.vmap(lambda i, o: K.refine_crossing(V1, vtol, i, o, nb, newton=False))(inside, outside)
-    lo = jnp.where(jnp.any(bad_l), roots[0], window[0])
-    hi = jnp.where(jnp.any(bad_r), roots[1], window[1])
-    lo = jnp.where(ok_model, lo, 1.0)
-    hi = jnp.where(ok_model, hi, 1.0)
-    both = ok[:-1] & ok[1:]
-    full = jnp.sum(jnp.where(both, r[1:] - r[:-1], 0.0))
-    part = jnp.where(ok_a, roots[2:] - a, b - roots[2:])
-    total = full + jnp.sum(jnp.where(valid, part, 0.0))
+    roots = jax.vmap(lambda i, o: K.refine_crossing(V1, vtol, i, o, nb, newton=False))(
+        jnp.concatenate([e_in, c_in]), jnp.concatenate([e_out, c_out]))
+    lo, hi = K.edges_from(roots[:2], bad_l, bad_r, ok_model, window)
+    total = K.total_from(ok, r, valid, a, b, ok_a, roots[2:])
     return lo, hi, ok_model, total
 
 
