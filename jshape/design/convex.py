@@ -968,9 +968,9 @@ def _solve_active(km, ctx, times, amps, touches, ps, N, T, Z, width=None):
         return y, res, 0.0, data, its
     best = (y, res, 0.0, data)
     start = y0
-    for prox in _PROX_LADDER:
+    for rung, prox in enumerate(_PROX_LADDER):  # the first rung starts from the LP's point, later ones warm (D115)
         data_p, _ = _pack(times, amps, touches, ps, N, T, Z, prox, width=width)
-        yp, rp, it = _kkt_newton(km, start, data_p, ctx, _FRESH_MAX_ITER if start is y0 else _WARM_MAX_ITER)
+        yp, rp, it = _kkt_newton(km, start, data_p, ctx, _WARM_MAX_ITER if rung else _FRESH_MAX_ITER)
         yp, rp = np.asarray(yp), float(rp)
         its += int(it)
         if not (np.isfinite(rp) and rp <= _KKT_TOL):
