@@ -353,7 +353,8 @@ def test_problems_that_differ_only_in_data_share_the_convex_kernels():
     for name, (cons, zeta, ratio, (lo, hi)) in cases.items():
         km, ctx = model(cons, zeta, ratio)
         data, y = X._pack(times, amps, [(0, True, 1.0)], ps, 4, 4, km.n_zero)
-        keys[name] = X._kkt_newton_kernel.key((km, y, data, X._kernel_context(km, ctx), np.asarray(X._FRESH_MAX_ITER)), {})[2]
+        args = (km, y, data, X._kernel_context(km, ctx), np.asarray(X._FRESH_MAX_ITER))
+        keys[name] = X._kkt_newton_kernel.key(args, {})[2]
         rows = np.asarray(X._parts(km, ctx, y[:4], y[4:8], y[8:12], data)[4])
         want = np.cumsum(amps) - np.array([hi, lo, hi, hi])
         np.testing.assert_allclose(rows[:3], want[:3], rtol=0, atol=1e-15)
@@ -363,7 +364,8 @@ def test_problems_that_differ_only_in_data_share_the_convex_kernels():
         cons = (C.Positive(),) + tuple(C.ZeroVibration(k) for k in orders)
         km, ctx = model(cons, [0.05], [1.0])
         data, y = X._pack(times, amps, [], [], 4, 4, km.n_zero)
-        keys[orders] = X._kkt_newton_kernel.key((km, y, data, X._kernel_context(km, ctx), np.asarray(X._FRESH_MAX_ITER)), {})[2]
+        args = (km, y, data, X._kernel_context(km, ctx), np.asarray(X._FRESH_MAX_ITER))
+        keys[orders] = X._kkt_newton_kernel.key(args, {})[2]
         zr = np.asarray(X._parts(km, ctx, y[:4], y[4:8], y[8:12], data)[1])
         mu = complex(np.asarray(km.zmu)[0])
         D = times[-1]
